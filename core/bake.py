@@ -1,0 +1,131 @@
+"""The bake pipeline on scene arrays: patches, form factors, direct light, solve, shading."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import formfactors, lighting, shading, solvers
+from .formfactors import FormFactorSettings
+from .geometry import PatchGeometry
+from .patches import Patches, subdivide
+from .scene import CheckedScene, Scene, check
+
+# run(function, argument tuples, on_done) -> results in the same order, calling
+# on_done(count finished) as jobs end. The default runs jobs here, one after another;
+# the farm passes one that runs them on Dask workers.
+JobRunner = Callable[[Callable, Sequence[tuple], Callable[[int], None] | None], list]
+Progress = Callable[[str, int, int], None]
+
+
+def run_here(function: Callable, jobs: Sequence[tuple], progress: Callable[[int], None] | None = None) -> list:
+    """Run jobs in this process, in order."""
+    results = []
+    for done, arguments in enumerate(jobs, 1):
+        results.append(function(*arguments))
+        if progress is not None:
+            progress(done)
+    return results
+
+
+@dataclass(frozen=True)
+class BakeSettings:
+    """Every knob of a bake on arrays (the CLI's --quality presets fill these in).
+
+    Attributes
+    ----------
+    patch_size : largest patch edge, world metres
+    form_factors : how F is computed (and cached)
+    solver : "lu", "jacobi", "gauss_seidel" or "progressive"
+    tolerance : relative residual at which iterative solvers stop
+    reciprocity : average A_i F_ij and A_j F_ji before solving
+    light_samples : points per patch edge for lamps and area emitters
+    """
+
+    patch_size: float = 0.1
+    form_factors: FormFactorSettings = field(default_factory=FormFactorSettings)
+    solver: str = "lu"
+    tolerance: float = 1e-6
+    reciprocity: bool = False
+    light_samples: int = 2
+
+
+@dataclass
+class Bake:
+    """Everything a bake computed, as arrays.
+
+    Attributes
+    ----------
+    checked : the validated scene (skipped faces counted there)
+    patches, geometry : the patches and their ray tracer
+    form_factors : (n, n) float32; escape : (n,) float32 share of each hemisphere open to sky
+    direct : (n, 3) irradiance from lamps, area emitters and sky
+    emitted : (n, 3) E of the system: π·L_e + ρ·direct
+    solution : the solver's result (radiosity B (n, 3))
+    irradiance : (n, 3) all light arriving at each patch, H = direct + F·B
+    node_radiance : (q, 3) radiance B/π averaged at shading nodes
+    corner_radiance : (c, 3) at the scene's corners, front side
+    seconds : per stage; rays : all rays cast
+    """
+
+    checked: CheckedScene
+    patches: Patches
+    geometry: PatchGeometry
+    form_factors: np.ndarray
+    escape: np.ndarray
+    direct: np.ndarray
+    emitted: np.ndarray
+    solution: solvers.Solution
+    irradiance: np.ndarray
+    node_radiance: np.ndarray
+    corner_radiance: np.ndarray
+    seconds: dict
+    rays: int
+
+
+def compute_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
+                         run: JobRunner = run_here, progress: Progress | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, int]:
+    """All rows of F, computed as independent row-block jobs."""
+    n = len(geometry.patches)
+    jobs = [(geometry, lo, hi, settings) for lo, hi in formfactors.row_blocks(n, settings)]
+    tick = None if progress is None else (lambda done: progress("form_factors", done, len(jobs)))
+    blocks = run(formfactors.compute_block, jobs, tick)
+    return formfactors.assemble(blocks, n)
+
+
+def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner = run_here,
+         progress: Progress | None = None) -> Bake:
+    """Bake diffuse global illumination for a scene given as arrays."""
+    seconds = {}
+    clock = time.perf_counter()
+    checked = check(scene)
+    patches = subdivide(checked, settings.patch_size)
+    geometry = PatchGeometry(patches)
+    seconds["patches"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    F, escape, rays = compute_form_factors(geometry, settings.form_factors, run, progress)
+    if settings.reciprocity:
+        F = formfactors.enforce_reciprocity(F, patches.areas)
+    seconds["form_factors"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    before = geometry.tracer.rays_cast
+    direct = lighting.direct_irradiance(geometry, scene.lamps, scene.area_emitters, scene.sky,
+                                        escape, 0, len(patches), settings.light_samples,
+                                        settings.form_factors.seed)
+    rays += geometry.tracer.rays_cast - before
+    emitted = np.pi * patches.emission + patches.rho * direct
+    solution = solvers.solve(settings.solver, F, patches.rho, emitted, patches.areas,
+                             settings.tolerance)
+    seconds["solve"] = time.perf_counter() - clock
+
+    irradiance = direct + F.astype(np.float64) @ solution.radiosity
+    node_radiance = shading.node_values(patches, shading.radiance(solution.radiosity))
+    corner_radiance = shading.corner_values(patches, node_radiance)
+    return Bake(checked, patches, geometry, F, escape, direct, emitted, solution, irradiance,
+                node_radiance, corner_radiance, seconds, rays)

@@ -1,0 +1,240 @@
+"""Form factors between patches, in row blocks, by two interchangeable methods."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+import numpy as np
+
+from .errors import SceneError
+from .geometry import PatchGeometry
+from .sampling import cosine_directions, job_rng, shuffled_strata, stratified_square
+
+# Point-to-polygon evaluations held in memory at once (each carries an 8-corner polygon).
+CHUNK = 1 << 17
+
+
+@dataclass(frozen=True)
+class FormFactorSettings:
+    """What the form factors depend on, besides geometry (and so part of the cache key).
+
+    Attributes
+    ----------
+    method : "analytic" or "hemisphere"
+    samples : points per patch edge: samples² points per patch ("analytic")
+    rays : rays cast from each patch ("hemisphere")
+    sky_rays : cosine-weighted rays per patch that measure how much sky it sees ("analytic")
+    block_rows : rows of F in one job; boundaries depend on nothing else
+    seed : base of every job's random stream
+    """
+
+    method: str = "analytic"
+    samples: int = 2
+    rays: int = 1024
+    sky_rays: int = 64
+    block_rows: int = 64
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class FormFactorBlock:
+    """Rows ``start:stop`` of F and the fraction of each row's rays that reach the sky.
+
+    Attributes
+    ----------
+    matrix : (stop - start, n) float32, F[i, j]: fraction of i's light that lands on j
+    escape : (stop - start,) float32
+    rays : int, rays cast to make the block
+    """
+
+    start: int
+    stop: int
+    matrix: np.ndarray
+    escape: np.ndarray
+    rays: int
+
+
+def row_blocks(patch_count: int, settings: FormFactorSettings) -> list[tuple[int, int]]:
+    """Job boundaries: fixed-size row ranges, independent of how many workers there are."""
+    step = max(1, settings.block_rows)
+    return [(lo, min(lo + step, patch_count)) for lo in range(0, patch_count, step)]
+
+
+def compute_block(geometry: PatchGeometry, start: int, stop: int,
+                  settings: FormFactorSettings) -> FormFactorBlock:
+    """One job: rows ``start:stop`` of F, a pure function of its inputs."""
+    try:
+        method = METHODS[settings.method]
+    except KeyError:
+        raise SceneError(f"unknown form-factor method {settings.method!r}: "
+                         f"use one of {', '.join(sorted(METHODS))}") from None
+    rng = job_rng(settings.seed, start, stop)
+    before = geometry.tracer.rays_cast
+    matrix, escape = method(geometry, np.arange(start, stop), settings, rng)
+    return FormFactorBlock(start, stop, matrix.astype(np.float32), escape.astype(np.float32),
+                           geometry.tracer.rays_cast - before)
+
+
+def assemble(blocks: Iterable[FormFactorBlock], patch_count: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """The dense (n, n) float32 matrix, (n,) escape fractions and ray count from blocks."""
+    matrix = np.zeros((patch_count, patch_count), np.float32)
+    escape = np.zeros(patch_count, np.float32)
+    rays = 0
+    for block in blocks:
+        matrix[block.start:block.stop] = block.matrix
+        escape[block.start:block.stop] = block.escape
+        rays += block.rays
+    return matrix, escape, rays
+
+
+def enforce_reciprocity(matrix: np.ndarray, areas: np.ndarray) -> np.ndarray:
+    """Average A_i F_ij with A_j F_ji so reciprocity holds exactly."""
+    exchange = 0.5 * (areas[:, None] * matrix + (areas[:, None] * matrix).T)
+    return (exchange / areas[:, None]).astype(np.float32)
+
+
+def point_to_polygons(points: np.ndarray, normals: np.ndarray, polygons: np.ndarray,
+                      polygon_normals: np.ndarray) -> np.ndarray:
+    """Exact form factor from a differential area to a polygon (Lambert's contour integral).
+
+    The polygon is clipped to the hemisphere above each point first, and counts only
+    where the point faces the polygon's lit (right-hand normal) side.
+
+    Parameters
+    ----------
+    points, normals : (k, 3) float64, receiving points and their unit normals
+    polygons : (k, m, 3) float64, corners in order (a repeated corner is harmless)
+    polygon_normals : (k, 3) float64, unit
+
+    Returns
+    -------
+    (k,) float64
+    """
+    relative = polygons - points[:, None, :]
+    height = np.einsum("kmd,kd->km", relative, normals)
+    clipped, count = _clip_above(relative, height)
+    total = np.zeros(len(points))
+    m = clipped.shape[1]
+    for a in range(m):
+        ra, rb = clipped[:, a], clipped[:, (a + 1) % m]
+        cross = np.cross(ra, rb)
+        length = np.linalg.norm(cross, axis=1)
+        angle = np.arctan2(length, np.einsum("kd,kd->k", ra, rb))
+        along = np.einsum("kd,kd->k", cross, normals)
+        total += np.where(length > 1e-300, angle * along / np.where(length > 0, length, 1), 0.0)
+    front = np.einsum("kd,kd->k", -relative[:, 0], polygon_normals) > 0
+    return np.where(front & (count >= 3), np.abs(total) / (2 * np.pi), 0.0)
+
+
+def _clip_above(relative: np.ndarray, height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland–Hodgman clip of each polygon to height ≥ 0, padded by repeating a corner.
+
+    Returns (k, 2m, 3) corners and (k,) how many are real.
+    """
+    k, m, _ = relative.shape
+    nxt = np.roll(np.arange(m), -1)
+    inside = height >= 0
+    crosses = inside != inside[:, nxt]
+    denom = height - height[:, nxt]
+    t = np.where(crosses, height / np.where(crosses, denom, 1), 0.0)
+    crossing = relative + t[..., None] * (relative[:, nxt] - relative)
+    slots = np.stack([relative, crossing], axis=2).reshape(k, 2 * m, 3)
+    valid = np.stack([inside, crosses], axis=2).reshape(k, 2 * m)
+    order = np.argsort(~valid, axis=1, kind="stable")
+    slots = np.take_along_axis(slots, order[..., None], axis=1)
+    count = valid.sum(axis=1)
+    last = np.take_along_axis(slots, np.maximum(count - 1, 0)[:, None, None], axis=1)
+    pad = np.arange(2 * m)[None, :] >= count[:, None]
+    return np.where(pad[..., None], last, slots), count
+
+
+def _analytic(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorSettings,
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """F_ij = mean over stratified points x_k of i of F(x_k → A_j) · V(x_k, y_k).
+
+    The inner integral is exact; visibility is one occlusion ray from each x_k to a
+    stratified point y_k of j. Quadrature over both patches' parameter domains.
+    """
+    patches, tracer = geometry.patches, geometry.tracer
+    n, r, s = len(patches), len(rows), settings.samples * settings.samples
+    # Receiving points sit at the centres of their strata (midpoint quadrature): the
+    # integrand is smooth but for a log-type kink at shared edges, where jitter only adds noise.
+    centres = (np.stack(np.meshgrid(*2 * [np.arange(settings.samples)], indexing="ij"), -1)
+               .reshape(-1, 2) + 0.5) / settings.samples
+    x = patches.sample_points(np.repeat(rows, s), np.tile(centres, (r, 1))).reshape(r, s, 3)
+    normals = patches.normals[rows]
+    matrix = np.zeros((r, n))
+    columns = max(1, CHUNK // max(1, r * s))
+    for lo in range(0, n, columns):
+        cols = np.arange(lo, min(lo + columns, n))
+        c = len(cols)
+        shape = (r, c, s)
+        pts = np.broadcast_to(x[:, None], shape + (3,)).reshape(-1, 3)
+        nrm = np.broadcast_to(normals[:, None, None], shape + (3,)).reshape(-1, 3)
+        col = np.broadcast_to(cols[None, :, None], shape).reshape(-1)
+        value = point_to_polygons(pts, nrm, patches.corners[col], patches.normals[col])
+        seen = np.flatnonzero(value > 0)
+        if len(seen):
+            targets = patches.sample_points(col[seen], _stratified_pairs(shape, rng).reshape(-1, 2)[seen])
+            # Lift both ends off their surfaces: a grazing segment between neighbours
+            # would otherwise clip the float32 triangles it starts or ends on.
+            lift = tracer.epsilon
+            blocked = tracer.occluded(pts[seen] + lift * nrm[seen], targets + lift * patches.normals[col[seen]])
+            value[seen[blocked]] = 0.0
+        matrix[:, cols] = value.reshape(shape).mean(axis=2)
+    matrix[np.arange(r), rows] = 0.0  # a flat patch does not see itself
+    escape = _sky_fraction(geometry, rows, settings, rng)
+    return matrix, escape
+
+
+def _stratified_pairs(shape, rng) -> np.ndarray:
+    """For each (row, column) pair, samples² stratified points of the column patch."""
+    r, c, s = shape
+    per_axis = int(round(np.sqrt(s)))
+    return shuffled_strata(r * c, per_axis, rng).reshape(r, c, s, 2)
+
+
+def _sky_fraction(geometry, rows, settings, rng) -> np.ndarray:
+    """Fraction of cosine-weighted rays from each row patch that hit nothing."""
+    per_axis = max(1, int(round(np.sqrt(settings.sky_rays))))
+    count = per_axis * per_axis
+    origins, directions = _hemisphere_rays(geometry, rows, per_axis, rng)
+    blocked = geometry.tracer.occluded_towards(origins, directions)
+    return 1.0 - blocked.reshape(len(rows), count).mean(axis=1)
+
+
+def _hemisphere_rays(geometry, rows, per_axis, rng):
+    patches = geometry.patches
+    count = per_axis * per_axis
+    where = shuffled_strata(len(rows), per_axis, rng).reshape(-1, 2)
+    towards = shuffled_strata(len(rows), per_axis, rng).reshape(-1, 2)
+    patch = np.repeat(rows, count)
+    normals = patches.normals[patch]
+    origins = patches.sample_points(patch, where) + geometry.tracer.epsilon * normals
+    return origins, cosine_directions(normals, towards)
+
+
+def _hemisphere(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorSettings,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """F_ij = share of cosine-weighted rays from stratified points of i that land on j."""
+    n, r = len(geometry.patches), len(rows)
+    per_axis = max(1, int(round(np.sqrt(settings.rays))))
+    count = per_axis * per_axis
+    matrix = np.zeros((r, n))
+    escape = np.zeros(r)
+    chunk_rows = max(1, (1 << 21) // count)
+    for lo in range(0, r, chunk_rows):
+        part = rows[lo:lo + chunk_rows]
+        origins, directions = _hemisphere_rays(geometry, part, per_axis, rng)
+        hits = geometry.tracer.intersect(origins, directions)
+        landed = geometry.hit_patches(directions, hits)
+        local = np.repeat(np.arange(len(part)), count)
+        on = landed >= 0
+        tally = np.bincount(local[on] * n + landed[on], minlength=len(part) * n)
+        matrix[lo:lo + len(part)] = tally.reshape(len(part), n) / count
+        escape[lo:lo + len(part)] = np.bincount(local[hits.triangle < 0], minlength=len(part)) / count
+    return matrix, escape
+
+
+METHODS: dict[str, Callable] = {"analytic": _analytic, "hemisphere": _hemisphere}

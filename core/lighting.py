@@ -1,0 +1,132 @@
+"""Direct light on patches from lamps, area emitters and the sky, in Cycles' units."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .formfactors import point_to_polygons
+from .geometry import PatchGeometry
+from .sampling import job_rng, shuffled_strata
+from .scene import AreaEmitters, Lamps
+
+
+def patch_points(geometry: PatchGeometry, rows: np.ndarray, per_axis: int) -> np.ndarray:
+    """Midpoints of per_axis × per_axis strata of each patch, (r, per_axis², 3)."""
+    grid = (np.stack(np.meshgrid(*2 * [np.arange(per_axis)], indexing="ij"), -1)
+            .reshape(-1, 2) + 0.5) / per_axis
+    s = len(grid)
+    return geometry.patches.sample_points(np.repeat(rows, s), np.tile(grid, (len(rows), 1))
+                                          ).reshape(len(rows), s, 3)
+
+
+def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
+                    geometry: PatchGeometry | None = None) -> np.ndarray:
+    """Irradiance from point, spot and sun lamps at points, with hard shadows.
+
+    Parameters
+    ----------
+    points, normals : (k, 3) float64 (unit normals)
+    geometry : if given, its tracer casts shadow rays
+
+    Returns
+    -------
+    (k, 3) float64, W/m² per band
+    """
+    total = np.zeros((len(points), 3))
+    for index in range(len(lamps)):
+        kind = lamps.kind[index]
+        if kind == "sun":
+            towards = np.broadcast_to(-lamps.direction[index], points.shape)
+            value = np.maximum(normals @ -lamps.direction[index], 0.0)
+            lit = value > 0
+            if geometry is not None and lit.any():
+                lit[lit] = ~geometry.tracer.occluded_towards(points[lit], towards[lit])
+        else:
+            offset = lamps.position[index] - points
+            distance = np.linalg.norm(offset, axis=1)
+            towards = offset / np.maximum(distance, 1e-300)[:, None]
+            cosine = np.einsum("kd,kd->k", normals, towards)
+            value = np.maximum(cosine, 0.0) / (4 * np.pi * np.maximum(distance, 1e-300) ** 2)
+            if kind == "spot":
+                value *= spot_falloff(-towards @ lamps.direction[index],
+                                      lamps.spot_size[index], lamps.spot_blend[index])
+            lit = value > 0
+            if geometry is not None and lit.any():
+                target = np.broadcast_to(lamps.position[index], points.shape)
+                lit[lit] = ~geometry.tracer.occluded(points[lit], target[lit])
+        total += np.where(lit, value, 0.0)[:, None] * lamps.power[index]
+    return total
+
+
+def spot_falloff(cos_axis: np.ndarray, size: float, blend: float) -> np.ndarray:
+    """Cycles' spot cone: smoothstep over the outer blend × (1 − cos(size/2)) of cosine.
+
+    Inside the cone the intensity equals that of a point light of the same power.
+    """
+    cos_half = np.cos(size / 2)
+    width = blend * (1 - cos_half)
+    if width <= 0:
+        return (cos_axis > cos_half).astype(float)
+    t = np.clip((cos_axis - cos_half) / width, 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndarray,
+                    rng: np.random.Generator, geometry: PatchGeometry | None = None,
+                    shadow_rays: int = 4) -> np.ndarray:
+    """Irradiance π·L·F(point → emitter) from one-sided area emitters, times visibility.
+
+    Visibility is the share of ``shadow_rays`` rays to stratified points of the
+    emitter that arrive unblocked.
+    """
+    total = np.zeros((len(points), 3))
+    k = len(points)
+    per_axis = max(1, int(round(np.sqrt(shadow_rays))))
+    for polygon, radiance in zip(emitters.polygons, emitters.radiance):
+        area_vector = 0.5 * np.cross(polygon - polygon[0], np.roll(polygon, -1, axis=0) - polygon[0]).sum(0)
+        normal = area_vector / np.linalg.norm(area_vector)
+        value = point_to_polygons(points, normals, np.broadcast_to(polygon, (k,) + polygon.shape),
+                                  np.broadcast_to(normal, (k, 3)))
+        seen = np.flatnonzero(value > 0)
+        if geometry is not None and len(seen):
+            uv = shuffled_strata(len(seen), per_axis, rng).reshape(-1, 2)
+            targets = _points_on_polygon(polygon, uv)
+            sources = np.repeat(points[seen], per_axis * per_axis, axis=0)
+            blocked = geometry.tracer.occluded(sources, targets).reshape(len(seen), -1)
+            value[seen] *= 1.0 - blocked.mean(axis=1)
+        total += np.pi * value[:, None] * radiance
+    return total
+
+
+def _points_on_polygon(polygon: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Area-uniform points on a convex polygon: a fan triangle by area, then a point in it."""
+    a, b, c = polygon[0], polygon[1:-1], polygon[2:]
+    areas = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    cumulative = np.cumsum(areas) / areas.sum()
+    u = uv[:, 0]
+    fan = np.minimum(np.searchsorted(cumulative, u, side="right"), len(areas) - 1)
+    low = np.where(fan > 0, cumulative[np.maximum(fan - 1, 0)], 0.0)
+    s = np.clip((u - low) / (cumulative[fan] - low), 0.0, 1.0)[:, None]  # reuse u within the fan
+    root, t = np.sqrt(s), uv[:, 1:2]
+    return (1 - root) * a + root * (1 - t) * b[fan] + root * t * c[fan]
+
+
+def direct_irradiance(geometry: PatchGeometry, lamps: Lamps, emitters: AreaEmitters,
+                      sky: np.ndarray, escape: np.ndarray, start: int, stop: int,
+                      per_axis: int = 2, seed: int = 0) -> np.ndarray:
+    """Irradiance H of patches ``start:stop`` from everything that is not a patch, (r, 3).
+
+    Lamps and area emitters are averaged over midpoints of per_axis² strata of each
+    patch; the sky adds π·L_sky times the share of the patch's hemisphere that escapes.
+    """
+    rows = np.arange(start, stop)
+    points = patch_points(geometry, rows, per_axis)
+    r, s, _ = points.shape
+    normals = np.repeat(geometry.patches.normals[rows], s, axis=0)
+    flat = points.reshape(-1, 3) + geometry.tracer.epsilon * normals  # off the surface, for shadow rays
+    total = np.zeros((r * s, 3))
+    if len(lamps):
+        total += lamp_irradiance(lamps, flat, normals, geometry)
+    if len(emitters):
+        total += area_irradiance(emitters, flat, normals, job_rng(seed, start, stop, 1), geometry)
+    return total.reshape(r, s, 3).mean(axis=1) + np.pi * np.asarray(sky)[None, :] * escape[rows, None]

@@ -1,0 +1,232 @@
+"""Subdivision of scene faces into radiosity patches, and the maps back to faces and corners."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import SceneError
+from .polygons import triangulate
+from .scene import CheckedScene
+
+# A back patch lists its corners in reverse, so its normal flips; slot k of the front
+# patch is slot BACK_SLOT[k] of its back twin (triangles repeat their last corner).
+BACK_ORDER_QUAD = np.array([0, 3, 2, 1])
+BACK_ORDER_TRIANGLE = np.array([0, 2, 1, 1])
+
+
+@dataclass(frozen=True)
+class Patches:
+    """Structure of arrays over patches; a triangle patch repeats its last corner.
+
+    Attributes
+    ----------
+    corners : (p, 4, 3) float64, corner positions in order (right-hand normal)
+    is_triangle : (p,) bool
+    centres, normals : (p, 3) float64 (unit normals)
+    areas : (p,) float64
+    face : (p,) int64, the scene face a patch subdivides
+    side : (p,) int8, +1 for the front of the face, -1 for its back
+    twin : (p,) int64, the patch on the other side of the same piece of face, or -1
+    rho, emission : (p, 3) float64, copied from the face
+    nodes : (p, 4) int64, shading node of each corner (shared within a surface and side)
+    node_positions : (q, 3) float64
+    corner_nodes : (c,) int64, the front-side node at each scene corner
+    """
+
+    corners: np.ndarray
+    is_triangle: np.ndarray
+    centres: np.ndarray
+    normals: np.ndarray
+    areas: np.ndarray
+    face: np.ndarray
+    side: np.ndarray
+    twin: np.ndarray
+    rho: np.ndarray
+    emission: np.ndarray
+    nodes: np.ndarray
+    node_positions: np.ndarray
+    corner_nodes: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.areas)
+
+    def front_triangles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Triangles of the front patches, for the ray tracer.
+
+        Returns
+        -------
+        triangles : (t, 3, 3) float64
+        patch : (t,) int64, the front patch a triangle belongs to
+        slots : (t, 3) int64, which of the patch's corner slots the triangle's vertices are
+        """
+        front = np.flatnonzero(self.side > 0)
+        quads = front[~self.is_triangle[front]]
+        slots = np.concatenate([np.tile([0, 1, 2], (len(front), 1)),
+                                np.tile([0, 2, 3], (len(quads), 1))])
+        patch = np.concatenate([front, quads])
+        triangles = self.corners[patch[:, None], slots]
+        return triangles, patch, slots
+
+    def sample_points(self, patch: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """Area-uniform points on patches from points of the unit square.
+
+        Parameters
+        ----------
+        patch : (k,) int64
+        uv : (k, 2) float64 in [0, 1)
+
+        Returns
+        -------
+        (k, 3) float64
+        """
+        c = self.corners[patch]
+        s, t = uv[:, 0:1], uv[:, 1:2]
+        quad = (1 - s) * (1 - t) * c[:, 0] + s * (1 - t) * c[:, 1] + s * t * c[:, 2] + (1 - s) * t * c[:, 3]
+        root = np.sqrt(s)  # square → triangle with uniform density
+        tri = (1 - root) * c[:, 0] + root * (1 - t) * c[:, 1] + root * t * c[:, 2]
+        return np.where(self.is_triangle[patch, None], tri, quad)
+
+
+def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
+    """Cut every usable face into patches whose edges are at most about ``patch_size``.
+
+    Convex quads become grids of quads, everything else triangles split k×k; two-sided
+    faces get a back twin for every patch.
+    """
+    if not np.isfinite(patch_size) or patch_size <= 0:
+        raise SceneError(f"patch size must be a positive length in metres, got {patch_size}")
+    scene = checked.scene
+    v, starts, corners = scene.vertices, scene.face_starts, scene.corner_vertices
+    sizes = np.diff(starts)
+    usable = checked.usable
+    quad_faces = np.flatnonzero(usable & (sizes == 4) & _convex_quads(checked))
+    other = usable.copy()
+    other[quad_faces] = False
+    pieces, piece_face, piece_tri = [], [], []
+
+    quads = v[corners[starts[quad_faces][:, None] + np.arange(4)]]
+    along = np.maximum(_length(quads[:, 1] - quads[:, 0]), _length(quads[:, 2] - quads[:, 3]))
+    across = np.maximum(_length(quads[:, 3] - quads[:, 0]), _length(quads[:, 2] - quads[:, 1]))
+    m = _cuts(along, patch_size)
+    n = _cuts(across, patch_size)
+    for mm, nn in set(zip(m.tolist(), n.tolist())):
+        chosen = (m == mm) & (n == nn)
+        weights = _grid_weights(mm, nn)                        # (mm*nn, 4, 4)
+        pts = np.einsum("gck,fkd->fgcd", weights, quads[chosen])  # (faces, mm*nn, 4, 3)
+        pieces.append(pts.reshape(-1, 4, 3))
+        piece_face.append(np.repeat(quad_faces[chosen], mm * nn))
+        piece_tri.append(np.zeros(chosen.sum() * mm * nn, bool))
+
+    tri_corner, tri_face = triangulate(v, starts, corners, np.where(other[:, None], checked.normals, 0))
+    if len(tri_corner):
+        tris = v[corners[tri_corner]]
+        longest = _length(tris - tris[:, [1, 2, 0]]).max(axis=1)
+        k = _cuts(longest, patch_size)
+        for kk in np.unique(k):
+            chosen = k == kk
+            weights = _triangle_weights(int(kk))                 # (kk*kk, 3, 3)
+            pts = np.einsum("gck,fkd->fgcd", weights, tris[chosen])
+            pts = np.concatenate([pts, pts[:, :, 2:3]], axis=2)  # repeat the last corner
+            pieces.append(pts.reshape(-1, 4, 3))
+            piece_face.append(np.repeat(tri_face[chosen], kk * kk))
+            piece_tri.append(np.ones(chosen.sum() * kk * kk, bool))
+    front = np.concatenate(pieces)
+    face = np.concatenate(piece_face).astype(np.int64)
+    is_triangle = np.concatenate(piece_tri)
+    return _with_back_sides(checked, front, face, is_triangle)
+
+
+def _with_back_sides(checked, front, face, is_triangle) -> Patches:
+    scene = checked.scene
+    back = np.flatnonzero(scene.two_sided[face])
+    order = np.where(is_triangle[back, None], BACK_ORDER_TRIANGLE, BACK_ORDER_QUAD)
+    corners = np.concatenate([front, front[back[:, None], order]])
+    count = len(front)
+    twin = np.full(len(corners), -1, np.int64)
+    twin[back] = count + np.arange(len(back))
+    twin[count:] = back
+    side = np.concatenate([np.ones(count, np.int8), -np.ones(len(back), np.int8)])
+    face = np.concatenate([face, face[back]])
+    is_triangle = np.concatenate([is_triangle, is_triangle[back]])
+    area_vectors = _patch_area_vectors(corners)
+    areas = _length(area_vectors)
+    normals = area_vectors / np.where(areas > 0, areas, 1)[:, None]
+    centres = np.where(is_triangle[:, None], corners[:, :3].mean(axis=1), corners.mean(axis=1))
+    nodes, node_positions, corner_nodes = _weld_nodes(scene, corners, face, side)
+    return Patches(corners, is_triangle, centres, normals, areas, face, side, twin,
+                   scene.rho[face], scene.emission[face], nodes, node_positions, corner_nodes)
+
+
+def _weld_nodes(scene, corners, face, side):
+    """Shared shading nodes: one per (surface, side, position), found by quantised position."""
+    extent = max(float(np.ptp(scene.vertices, axis=0).max()), 1e-9)
+    step = 1e-7 * extent
+    keys = np.concatenate([
+        np.repeat(np.stack([scene.surface[face], side], axis=1), 4, axis=0),
+        np.round(corners.reshape(-1, 3) / step).astype(np.int64)], axis=1)
+    corner_face = np.repeat(np.arange(scene.face_count), np.diff(scene.face_starts))
+    corner_keys = np.concatenate([
+        np.stack([scene.surface[corner_face], np.ones(len(corner_face), np.int64)], axis=1),
+        np.round(scene.vertices[scene.corner_vertices] / step).astype(np.int64)], axis=1)
+    unique, inverse = np.unique(np.concatenate([keys, corner_keys]), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    patch_ids = inverse[:len(keys)]
+    used, nodes = np.unique(patch_ids, return_inverse=True)  # drop keys only scene corners have
+    node_positions = np.zeros((len(used), 3))
+    node_positions[nodes] = corners.reshape(-1, 3)
+    lookup = np.full(len(unique), -1, np.int64)
+    lookup[used] = np.arange(len(used))
+    corner_nodes = lookup[inverse[len(keys):]]  # -1 at corners of skipped faces
+    return nodes.reshape(-1, 4), node_positions, corner_nodes
+
+
+def _convex_quads(checked: CheckedScene) -> np.ndarray:
+    """Quads (by face) whose four corners turn the same way as the face normal."""
+    scene = checked.scene
+    starts, sizes = scene.face_starts, np.diff(scene.face_starts)
+    result = np.zeros(scene.face_count, bool)
+    four = np.flatnonzero(sizes == 4)
+    p = scene.vertices[scene.corner_vertices[starts[four][:, None] + np.arange(4)]]
+    turns = np.cross(p - np.roll(p, 1, axis=1), np.roll(p, -1, axis=1) - p)
+    result[four] = (np.einsum("fkd,fd->fk", turns, checked.normals[four]) > 0).all(axis=1)
+    return result
+
+
+def _patch_area_vectors(corners: np.ndarray) -> np.ndarray:
+    """Half the cross product of the diagonals: exact for planar quads, and for
+    triangles too, since their repeated corner makes (c−a)×(c−b) = (b−a)×(c−a)."""
+    return 0.5 * np.cross(corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 1])
+
+
+def _length(x: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(x, axis=-1)
+
+
+def _cuts(length: np.ndarray, patch_size: float) -> np.ndarray:
+    return np.maximum(1, np.ceil(length / patch_size - 1e-9)).astype(np.int64)
+
+
+@lru_cache(maxsize=64)
+def _grid_weights(m: int, n: int) -> np.ndarray:
+    """Bilinear weights of the corners of an m×n grid of sub-quads, (m*n, 4, 4)."""
+    s0, t0 = np.meshgrid(np.arange(m) / m, np.arange(n) / n, indexing="ij")
+    s0, t0 = s0.ravel(), t0.ravel()
+    s = np.stack([s0, s0 + 1 / m, s0 + 1 / m, s0], axis=1)
+    t = np.stack([t0, t0, t0 + 1 / n, t0 + 1 / n], axis=1)
+    return np.stack([(1 - s) * (1 - t), s * (1 - t), s * t, (1 - s) * t], axis=2)
+
+
+@lru_cache(maxsize=64)
+def _triangle_weights(k: int) -> np.ndarray:
+    """Barycentric weights of the corners of a triangle split k×k, (k*k, 3, 3)."""
+    tris = []
+    for i in range(k):
+        for j in range(k - i):
+            tris.append([(i, j), (i + 1, j), (i, j + 1)])
+            if i + j < k - 1:
+                tris.append([(i + 1, j), (i + 1, j + 1), (i, j + 1)])
+    ij = np.array(tris, float) / k                       # (k*k, 3, 2)
+    return np.stack([1 - ij[..., 0] - ij[..., 1], ij[..., 0], ij[..., 1]], axis=2)

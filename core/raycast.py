@@ -1,0 +1,120 @@
+"""Ray casting through Embree: the one place where arrays become float32 for embreex."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from embreex import mesh_construction, rtcore_scene
+
+# Rays are cast in bounded batches so a block of form factors never holds more than
+# a few hundred megabytes of ray data at once.
+BATCH = 1 << 20
+
+
+@dataclass
+class Hits:
+    """Closest hits of a batch of rays.
+
+    Attributes
+    ----------
+    triangle : (k,) int64, index of the hit triangle, -1 where the ray escaped
+    distance : (k,) float64
+    u, v : (k,) float64, barycentrics: point = (1-u-v)·p0 + u·p1 + v·p2
+    """
+
+    triangle: np.ndarray
+    distance: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+
+class Tracer:
+    """An Embree scene over triangles, built once and queried many times.
+
+    Parameters
+    ----------
+    triangles : (t, 3, 3) float64, world positions
+    """
+
+    def __init__(self, triangles: np.ndarray):
+        triangles = np.asarray(triangles)
+        if triangles.ndim != 3 or triangles.shape[1:] != (3, 3):
+            raise ValueError(f"triangles must be (t, 3, 3), got {triangles.shape}")
+        self._scene = rtcore_scene.EmbreeScene(robust=True)  # watertight edges: no rays lost through cracks
+        self._empty = len(triangles) == 0
+        if not self._empty:
+            mesh_construction.TriangleMesh(self._scene, np.ascontiguousarray(triangles, np.float32))
+        extent = float(np.ptp(triangles.reshape(-1, 3), axis=0).max()) if len(triangles) else 1.0
+        # float32 geometry is only exact to ~1e-7 of the scene's size: callers lift ray
+        # ends this far off their surfaces, along the normal, so a ray neither hits the
+        # patch it leaves or reaches nor slips past a neighbouring wall.
+        self.epsilon = 2e-5 * max(extent, 1e-6)
+        self.rays_cast = 0
+
+    def occluded(self, origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Whether anything blocks each segment between two points (lifted off surfaces).
+
+        Parameters
+        ----------
+        origins, targets : (k, 3) float64
+
+        Returns
+        -------
+        (k,) bool
+        """
+        direction = targets - origins
+        length = np.linalg.norm(direction, axis=1)
+        direction = direction / np.where(length > 0, length, 1)[:, None]
+        blocked = np.zeros(len(origins), bool)
+        if self._empty:
+            return blocked
+        for lo in range(0, len(origins), BATCH):
+            sl = slice(lo, lo + BATCH)
+            live = np.flatnonzero(length[sl] > 0) + lo
+            if len(live) == 0:
+                continue
+            result = self._scene.run(_f32(origins[live]), _f32(direction[live]),
+                                     dists=_f32(length[live]), query="OCCLUDED")
+            blocked[live] = result >= 0
+            self.rays_cast += len(live)
+        return blocked
+
+    def occluded_towards(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """Whether rays from points along unit directions hit anything at all, (k,) bool."""
+        blocked = np.zeros(len(origins), bool)
+        if self._empty:
+            return blocked
+        for lo in range(0, len(origins), BATCH):
+            sl = slice(lo, lo + BATCH)
+            blocked[sl] = self._scene.run(_f32(origins[sl]), _f32(directions[sl]), query="OCCLUDED") >= 0
+            self.rays_cast += len(blocked[sl])
+        return blocked
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray,
+                  skip: float | np.ndarray = 0.0) -> Hits:
+        """Closest hits of rays with unit ``directions``, ignoring the first ``skip`` metres.
+
+        ``skip`` is one distance or (k,) of them (a camera's near clip, say).
+        """
+        k = len(origins)
+        skip = np.broadcast_to(np.asarray(skip, np.float64).reshape(-1), (k,))
+        hits = Hits(np.full(k, -1, np.int64), np.full(k, np.inf), np.zeros(k), np.zeros(k))
+        if self._empty:
+            return hits
+        start = origins + directions * skip[:, None]
+        for lo in range(0, k, BATCH):
+            sl = slice(lo, lo + BATCH)
+            out = self._scene.run(_f32(start[sl]), _f32(directions[sl]), output=1)
+            prim = out["primID"].astype(np.int64)
+            hit = prim >= 0
+            hits.triangle[sl] = prim
+            hits.distance[sl] = np.where(hit, out["tfar"].astype(np.float64) + skip[sl], np.inf)
+            hits.u[sl] = out["u"]
+            hits.v[sl] = out["v"]
+            self.rays_cast += len(prim)
+        return hits
+
+
+def _f32(array: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(array, dtype=np.float32)

@@ -1,0 +1,88 @@
+"""Ray-cast image of a camera view, with radiance interpolated across patches (Gouraud)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Camera
+from .geometry import PatchGeometry
+from .patches import BACK_ORDER_QUAD, BACK_ORDER_TRIANGLE
+from .sampling import job_rng
+
+TILE = 64  # pixels per tile edge; tiles are the render's jobs
+
+
+def tiles(camera: Camera, size: int = TILE) -> list[tuple[int, int, int, int]]:
+    """Screen tiles (x0, y0, x1, y1), row by row; they depend only on the resolution."""
+    return [(x, y, min(x + size, camera.resolution_x), min(y + size, camera.resolution_y))
+            for y in range(0, camera.resolution_y, size)
+            for x in range(0, camera.resolution_x, size)]
+
+
+def render_tile(geometry: PatchGeometry, node_radiance: np.ndarray, sky: np.ndarray,
+                camera: Camera, tile: tuple[int, int, int, int], aa: int = 2,
+                seed: int = 0) -> np.ndarray:
+    """One job: the linear radiance of a tile, aa × aa stratified samples per pixel.
+
+    Parameters
+    ----------
+    node_radiance : (q, 3) float64, radiance at shading nodes
+    sky : (3,) float64, radiance seen where rays escape (Cycles shows the world)
+
+    Returns
+    -------
+    (y1 - y0, x1 - x0, 3) float32, row 0 at the top
+    """
+    x0, y0, x1, y1 = tile
+    rng = job_rng(seed, x0, y0, 2)
+    samples = camera.stratified_samples(x0, y0, x1, y1, aa, rng)
+    origins, directions = camera.rays(samples)
+    near, far = camera.clip_distances(directions)
+    hits = geometry.tracer.intersect(origins, directions, skip=near)
+    hits.triangle[hits.distance > far] = -1
+    colour = shade_hits(geometry, node_radiance, directions, hits, sky)
+    per_pixel = colour.reshape(y1 - y0, x1 - x0, aa * aa, 3).mean(axis=2)
+    return per_pixel.astype(np.float32)
+
+
+def shade_hits(geometry: PatchGeometry, node_radiance: np.ndarray, directions: np.ndarray,
+               hits, sky: np.ndarray) -> np.ndarray:
+    """Radiance seen along each ray: Gouraud across the patch on the side it faces, (k, 3).
+
+    The back of a one-sided face has no patch and shows black, as it has no light.
+    """
+    patches = geometry.patches
+    front, slots, weights = geometry.surface_points(hits)
+    hit = front >= 0
+    seen = geometry.hit_patches(directions, hits)
+    back = hit & (seen != front)
+    order = np.where(patches.is_triangle[np.maximum(front, 0), None], BACK_ORDER_TRIANGLE,
+                     BACK_ORDER_QUAD)
+    own_slots = np.where(back[:, None], np.take_along_axis(order, slots, axis=1), slots)
+    nodes = patches.nodes[np.maximum(seen, 0)[:, None], own_slots]       # (k, 3)
+    shaded = np.einsum("kc,kcd->kd", weights, node_radiance[nodes])
+    colour = np.where(hit[:, None], np.where((seen >= 0)[:, None], shaded, 0.0), sky[None, :])
+    return colour
+
+
+def render(geometry: PatchGeometry, node_radiance: np.ndarray, sky: np.ndarray, camera: Camera,
+           aa: int = 2, seed: int = 0, run=None, progress=None) -> np.ndarray:
+    """The whole view as tile jobs, (h, w, 3) float32 linear radiance.
+
+    ``run`` and ``progress`` are as in :mod:`goral.core.bake` (in-process by default).
+    """
+    from .bake import run_here
+
+    run = run or run_here
+    tile_list = tiles(camera)
+    jobs = [(geometry, node_radiance, np.asarray(sky, float), camera, tile, aa, seed) for tile in tile_list]
+    tick = None if progress is None else (lambda done: progress("render", done, len(jobs)))
+    return assemble(camera, tile_list, run(render_tile, jobs, tick))
+
+
+def assemble(camera: Camera, tile_list: list, images: list[np.ndarray]) -> np.ndarray:
+    """Tiles back into one (h, w, 3) float32 image, in order."""
+    image = np.zeros((camera.resolution_y, camera.resolution_x, 3), np.float32)
+    for (x0, y0, x1, y1), pixels in zip(tile_list, images):
+        image[y0:y1, x0:x1] = pixels
+    return image

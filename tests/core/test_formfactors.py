@@ -1,0 +1,149 @@
+"""Form factors against closed forms (Howell's catalogue) and conservation laws."""
+
+import numpy as np
+import pytest
+
+from goral.core import formfactors
+from goral.core.bake import compute_form_factors
+from goral.core.formfactors import FormFactorSettings, point_to_polygons
+from goral.core.geometry import PatchGeometry
+from goral.core.patches import subdivide
+from goral.core.samples import furnace_box
+from goral.core.scene import Scene, check
+
+# Howell, A Catalog of Radiation Heat Transfer Configuration Factors.
+PARALLEL_UNIT_SQUARES_AT_1 = 0.199825     # C-11, a = b = c = 1
+PERPENDICULAR_SHARING_EDGE = 0.200044     # C-14, unit squares with a common edge
+POINT_BELOW_UNIT_SQUARE_AT_1 = 0.239456   # B-8 (4 × the corner factor of a 0.5 × 0.5 rectangle)
+
+BOTTOM = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]      # faces +z
+TOP = [[0, 0, 1], [0, 1, 1], [1, 1, 1], [1, 0, 1]]         # faces -z, 1 above
+SIDE = [[0, 0, 0], [0, 1, 0], [0, 1, 1], [0, 0, 1]]        # x = 0, faces +x, shares an edge
+
+
+def face_to_face(patches, matrix, source, target):
+    """Area-weighted F from one scene face to another, summed over their patches."""
+    a = patches.areas
+    rows, cols = patches.face == source, patches.face == target
+    return float((a[rows, None] * matrix[np.ix_(rows, cols)]).sum() / a[rows].sum())
+
+
+def squares_form_factors(settings, patch_size=0.25):
+    scene = Scene.from_polygons([BOTTOM, TOP, SIDE], rho=0.5, emission=1.0, two_sided=False)
+    patches = subdivide(check(scene), patch_size)
+    matrix, _, _ = compute_form_factors(PatchGeometry(patches), settings)
+    return patches, matrix.astype(np.float64)
+
+
+def corner_of_rectangle(a, b, c):
+    """Howell B-3: point under a corner of an a × b rectangle at height c, parallel."""
+    x, y = a / c, b / c
+    return (x / np.hypot(1, x) * np.arctan(y / np.hypot(1, x))
+            + y / np.hypot(1, y) * np.arctan(x / np.hypot(1, y))) / (2 * np.pi)
+
+
+def test_point_below_centre_of_unit_square():
+    square = np.array([TOP], float)
+    value = point_to_polygons(np.array([[0.5, 0.5, 0.0]]), np.array([[0.0, 0.0, 1.0]]), square,
+                              np.array([[0.0, 0.0, -1.0]]))
+    assert value[0] == pytest.approx(4 * corner_of_rectangle(0.5, 0.5, 1.0), rel=1e-12)
+    assert value[0] == pytest.approx(POINT_BELOW_UNIT_SQUARE_AT_1, rel=1e-5)
+    off_centre = point_to_polygons(np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]]), square,
+                                   np.array([[0.0, 0.0, -1.0]]))
+    assert off_centre[0] == pytest.approx(corner_of_rectangle(1.0, 1.0, 1.0), rel=1e-12)
+
+
+def test_point_sees_only_the_part_above_its_tangent_plane():
+    # A point on the edge of a square, tilted to face along the square: only half counts.
+    square = np.array([[[-1, 0, 1], [1, 0, 1], [1, 0, -1], [-1, 0, -1]]], float)
+    facing = np.array([[0.0, 1.0, 0.0]])
+    whole = point_to_polygons(np.array([[0.0, -1.0, 0.0]]), facing, square, -facing)
+    tilted = point_to_polygons(np.array([[0.0, -1.0, 0.0]]), np.array([[0.0, 0.0, 1.0]]), square, -facing)
+    assert 0 < tilted[0] < whole[0]
+    behind = point_to_polygons(np.array([[0.0, 1.0, 0.0]]), -facing, square, -facing)
+    assert behind[0] == 0.0  # the square's unlit side
+
+
+def test_analytic_matches_closed_forms():
+    patches, matrix = squares_form_factors(FormFactorSettings(method="analytic", samples=4))
+    assert face_to_face(patches, matrix, 0, 1) == pytest.approx(PARALLEL_UNIT_SQUARES_AT_1, rel=3e-3)
+    assert face_to_face(patches, matrix, 0, 2) == pytest.approx(PERPENDICULAR_SHARING_EDGE, rel=3e-3)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_hemisphere_matches_closed_forms_for_every_seed(seed):
+    settings = FormFactorSettings(method="hemisphere", rays=128 * 128, seed=seed)
+    patches, matrix = squares_form_factors(settings)
+    assert face_to_face(patches, matrix, 0, 1) == pytest.approx(PARALLEL_UNIT_SQUARES_AT_1, rel=1e-2)
+    assert face_to_face(patches, matrix, 0, 2) == pytest.approx(PERPENDICULAR_SHARING_EDGE, rel=1e-2)
+
+
+@pytest.mark.parametrize("method, settings", [
+    ("analytic", dict(samples=4)),
+    ("hemisphere", dict(rays=256 * 256)),
+])
+def test_reciprocity_between_faces(method, settings):
+    patches, matrix = squares_form_factors(FormFactorSettings(method=method, **settings))
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        # faces all have area 1, so A_a F_ab = A_b F_ba reads F_ab = F_ba
+        assert face_to_face(patches, matrix, a, b) == pytest.approx(face_to_face(patches, matrix, b, a),
+                                                                    rel=5e-3)
+
+
+def closed_box(method, **settings):
+    patches = subdivide(check(furnace_box()), 0.25)
+    matrix, escape, _ = compute_form_factors(PatchGeometry(patches),
+                                             FormFactorSettings(method=method, **settings))
+    return patches, matrix.astype(np.float64), escape
+
+
+def test_reciprocity_of_every_patch_pair_in_a_box():
+    patches, matrix, _ = closed_box("analytic", samples=4)
+    exchange = patches.areas[:, None] * matrix
+    worst = np.abs(exchange - exchange.T).max() / exchange.max()
+    # Quadrature error of 4×4 points is largest for neighbours meeting at a right angle.
+    assert worst < 0.01
+
+
+@pytest.mark.parametrize("method, settings", [("analytic", {}), ("hemisphere", dict(rays=4096))])
+def test_closure_of_a_closed_box(method, settings):
+    _, matrix, escape = closed_box(method, **settings)
+    assert np.allclose(matrix.sum(axis=1), 1.0, atol=5e-3)
+    assert np.all(escape == 0)
+    assert np.all(np.diag(matrix) == 0)
+
+
+def test_open_patches_see_the_sky():
+    scene = Scene.from_polygons([BOTTOM], rho=0.5, emission=1.0, two_sided=False)
+    patches = subdivide(check(scene), 0.5)
+    for method in ("analytic", "hemisphere"):
+        matrix, escape, _ = compute_form_factors(PatchGeometry(patches), FormFactorSettings(method=method))
+        assert np.all(matrix == 0) and np.all(escape == 1)
+
+
+def test_blocks_are_pure_functions_of_their_rows():
+    patches = subdivide(check(furnace_box()), 0.25)
+    settings = FormFactorSettings(method="hemisphere", rays=64, block_rows=10, seed=7)
+    first = formfactors.compute_block(PatchGeometry(patches), 20, 30, settings)
+    again = formfactors.compute_block(PatchGeometry(patches), 20, 30, settings)
+    assert np.array_equal(first.matrix, again.matrix) and first.rays == again.rays > 0
+    whole, _, _ = compute_form_factors(PatchGeometry(patches), settings)
+    assert np.array_equal(whole[20:30], first.matrix)
+
+
+def test_block_boundaries_depend_only_on_size_and_settings():
+    blocks = formfactors.row_blocks(130, FormFactorSettings(block_rows=64))
+    assert blocks == [(0, 64), (64, 128), (128, 130)]
+
+
+def test_reciprocity_enforcement_is_exact():
+    patches, matrix, _ = closed_box("hemisphere", rays=64)
+    fixed = formfactors.enforce_reciprocity(matrix.astype(np.float32), patches.areas).astype(np.float64)
+    exchange = patches.areas[:, None] * fixed
+    assert np.allclose(exchange, exchange.T, rtol=1e-5, atol=1e-9)
+
+
+def test_unknown_method_names_the_valid_ones():
+    patches = subdivide(check(furnace_box()), 1.0)
+    with pytest.raises(Exception, match="analytic, hemisphere"):
+        formfactors.compute_block(PatchGeometry(patches), 0, 1, FormFactorSettings(method="raytrace"))
