@@ -198,11 +198,11 @@ def check(scene: Scene) -> CheckedScene:
     lit = (scene.emission[usable].max(initial=0.0) > 0 or len(lamps) and lamps.power.max() > 0
            or len(scene.area_emitters) and scene.area_emitters.radiance.max() > 0
            or np.max(scene.sky) > 0)
+    if not usable.any():
+        raise SceneError(f"all {f} faces have zero area: there is nothing to bake")
     if not lit:
         raise SceneError("nothing lights the scene: give a material emission, "
                          "add a light, or set a world colour")
-    if not usable.any():
-        raise SceneError(f"all {f} faces have zero area: there is nothing to bake")
     return CheckedScene(scene, usable, normals, np.where(usable, areas, 0.0))
 
 

@@ -1,0 +1,111 @@
+"""Direct light in Cycles' units: lamps, area emitters and the sky, against hand-computed values
+and against Cycles' own renders of the same set-ups (measured in shared/CYCLES_UNITS.md)."""
+
+import numpy as np
+import pytest
+
+from goral.core.bake import BakeSettings, bake
+from goral.core.geometry import PatchGeometry
+from goral.core.lighting import lamp_irradiance, spot_falloff
+from goral.core.patches import subdivide
+from goral.core.scene import AreaEmitters, Lamps, Scene, check
+
+UP = np.array([0.0, 0.0, 1.0])
+RHO = 0.8
+HEIGHT = 2.0
+
+
+def plane(half=0.1, z=0.0):
+    return [[-half, -half, z], [half, -half, z], [half, half, z], [-half, half, z]]
+
+
+def centre_radiance(**lights):
+    """Bake a small ρ = 0.8 plane at z = 0 and read the radiance at its centre corner."""
+    # Four faces meeting at the origin, one smooth surface, so a scene corner sits there.
+    quads = [[[0, 0, 0], [s * 0.1, 0, 0], [s * 0.1, t * 0.1, 0], [0, t * 0.1, 0]]
+             for s, t in ((1, 1), (-1, -1))] + \
+            [[[0, 0, 0], [0, t * 0.1, 0], [s * 0.1, t * 0.1, 0], [s * 0.1, 0, 0]]
+             for s, t in ((1, -1), (-1, 1))]
+    scene = Scene.from_polygons(quads, rho=RHO, surface=[0, 0, 0, 0], two_sided=False, **lights)
+    result = bake(scene, BakeSettings(patch_size=0.05, light_samples=4))
+    at_origin = np.all(scene.vertices[scene.corner_vertices] == 0, axis=1)
+    values = result.corner_radiance[at_origin]
+    assert np.allclose(values, values[0])  # one shared node
+    return values[0]
+
+
+# Measured Cycles pixels (direct light only, ρ = 0.8 plane, light 2 m up).
+CYCLES_POINT_100W = 0.50659
+CYCLES_SUN_STRENGTH_3 = 0.76395
+CYCLES_AREA_1M_100W = 1.87113
+CYCLES_WORLD_HALF = 0.40000
+
+
+def test_point_lamp_matches_cycles():
+    lamps = Lamps.make([{"kind": "point", "position": (0, 0, HEIGHT), "power": (100, 100, 100)}])
+    value = centre_radiance(lamps=lamps)
+    by_hand = RHO / np.pi * 100 / (4 * np.pi) / HEIGHT ** 2          # ρ/π · I/d², I = P/4π
+    assert value == pytest.approx([by_hand] * 3, rel=1e-3)
+    assert value == pytest.approx([CYCLES_POINT_100W] * 3, rel=2e-3)
+
+
+def test_spot_lamp_has_the_intensity_of_a_point_lamp_inside_its_cone():
+    lamps = Lamps.make([{"kind": "spot", "position": (0, 0, HEIGHT), "direction": (0, 0, -1),
+                         "power": (100, 100, 100), "spot_size": np.radians(60), "spot_blend": 0.15}])
+    assert centre_radiance(lamps=lamps) == pytest.approx([CYCLES_POINT_100W] * 3, rel=2e-3)
+
+
+def test_sun_matches_cycles():
+    lamps = Lamps.make([{"kind": "sun", "direction": (0, 0, -1), "power": (3, 3, 3)}])
+    assert centre_radiance(lamps=lamps) == pytest.approx([CYCLES_SUN_STRENGTH_3] * 3, rel=1e-3)
+
+
+def test_square_area_light_matches_cycles():
+    # Cycles: one-sided radiance L = P / (π A) for a 1 × 1 m light of 100 W, facing down.
+    square = np.array([plane(0.5, HEIGHT)])[:, ::-1]            # reversed: normal faces -z
+    emitters = AreaEmitters(square, np.full((1, 3), 100 / np.pi))
+    assert centre_radiance(area_emitters=emitters) == pytest.approx([CYCLES_AREA_1M_100W] * 3, rel=2e-3)
+
+
+def test_area_light_is_dark_behind():
+    square = np.array([plane(0.5, HEIGHT)])                      # normal faces +z, away
+    emitters = AreaEmitters(square, np.full((1, 3), 100 / np.pi))
+    lamps = Lamps.make([{"kind": "sun", "direction": (0, 0, -1), "power": (1e-9,) * 3}])
+    assert centre_radiance(area_emitters=emitters, lamps=lamps) == pytest.approx([RHO * 1e-9 / np.pi] * 3)
+
+
+def test_world_light_matches_cycles():
+    assert centre_radiance(sky=np.full(3, 0.5)) == pytest.approx([CYCLES_WORLD_HALF] * 3, rel=1e-6)
+
+
+def test_point_lamp_irradiance_is_inverse_square_and_cosine():
+    power = 4 * np.pi * 10.0                       # intensity 10 W/sr
+    lamps = Lamps.make([{"kind": "point", "position": (0, 0, 2), "power": (power,) * 3}])
+    points = np.array([[0, 0, 0], [2, 0, 0], [0, -3, 0], [1, 1, 0], [0, 0, 1]], float)
+    normals = np.tile(UP, (5, 1))
+    # I cos θ / d²: straight below (d=2); d²=8, cos=2/√8; d²=13, cos=2/√13; d²=6, cos=2/√6; d=1
+    by_hand = 10 * np.array([1 / 4, (2 / 8 ** 0.5) / 8, (2 / 13 ** 0.5) / 13, (2 / 6 ** 0.5) / 6, 1.0])
+    assert lamp_irradiance(lamps, points, normals)[:, 0] == pytest.approx(by_hand, rel=1e-12)
+    facing_away = lamp_irradiance(lamps, points, -normals)
+    assert np.all(facing_away == 0)
+
+
+def test_lamp_shadows_come_from_occluders():
+    blocker = Scene.from_polygons([plane(0.5, 1.0)], rho=0.5, emission=1.0, two_sided=True)
+    geometry = PatchGeometry(subdivide(check(blocker), 1.0))
+    lamps = Lamps.make([{"kind": "point", "position": (0, 0, 2), "power": (100,) * 3},
+                        {"kind": "sun", "direction": (0, 0, -1), "power": (1,) * 3}])
+    points = np.array([[0, 0, 0], [3, 0, 0]], float)
+    lit = lamp_irradiance(lamps, points, np.tile(UP, (2, 1)), geometry)
+    assert np.all(lit[0] == 0)                      # under the blocker: both lamps shadowed
+    assert np.all(lit[1] > 1.0)                     # beside it: sun (1) plus some point light
+
+
+def test_spot_cone_and_blend():
+    size = np.radians(60)
+    cos_half = np.cos(size / 2)
+    inside, edge, outside = np.cos(np.radians([0, 30, 31]))
+    assert spot_falloff(np.array([inside, edge, outside]), size, 0.0).tolist() == [1.0, 0.0, 0.0]
+    # Blend 0.5: smoothstep across the outer half of (1 − cos(size/2)) of cosine
+    mid = cos_half + 0.25 * (1 - cos_half)
+    assert spot_falloff(np.array([mid]), size, 0.5)[0] == pytest.approx(0.5)

@@ -1,0 +1,79 @@
+"""Subdivision keeps area and orientation; nodes average only within a surface and side."""
+
+import numpy as np
+import pytest
+
+from goral.core import shading
+from goral.core.patches import subdivide
+from goral.core.polygons import newell_normals, triangulate
+from goral.core.scene import Scene, check
+
+SQUARE = [[0, 0, 0], [2, 0, 0], [2, 1, 0], [0, 1, 0]]
+# An L-shaped hexagon (concave), area 3, and a concave arrow-head quad, area 0.25.
+L_SHAPE = [[0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0], [1, 2, 0], [0, 2, 0]]
+DART = [[0, 0, 0], [1, 0.5, 0], [0, 1, 0], [0.5, 0.5, 0]]
+
+
+def patches_of(polygons, size, two_sided=False, surface=None):
+    scene = Scene.from_polygons(polygons, rho=0.5, emission=1.0, two_sided=two_sided, surface=surface)
+    return scene, subdivide(check(scene), size)
+
+
+@pytest.mark.parametrize("polygon, area", [(SQUARE, 2.0), (L_SHAPE, 3.0), (DART, 0.25)])
+@pytest.mark.parametrize("size", [1.0, 0.3, 0.07])
+def test_patches_tile_their_face(polygon, area, size):
+    _, patches = patches_of([polygon], size)
+    assert patches.areas.sum() == pytest.approx(area, rel=1e-12)
+    assert np.allclose(patches.normals, [0, 0, 1])
+    edges = np.linalg.norm(patches.corners - np.roll(patches.corners, 1, axis=1), axis=2)
+    assert edges.max() <= size * (1 + 1e-9)
+
+
+def test_patch_edges_stay_below_the_target_size():
+    _, patches = patches_of([SQUARE], 0.3)
+    edges = np.linalg.norm(patches.corners - np.roll(patches.corners, 1, axis=1), axis=2)
+    assert edges.max() <= 0.3
+    assert len(patches) == 7 * 4 and not patches.is_triangle.any()  # 2 m / 0.3 → 7, 1 m → 4
+
+
+def test_concave_polygons_triangulate_inside_their_outline():
+    scene = Scene.from_polygons([L_SHAPE, DART], rho=0.5, emission=1.0)
+    normals = newell_normals(scene.vertices, scene.face_starts, scene.corner_vertices)
+    unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    triangles, face = triangulate(scene.vertices, scene.face_starts, scene.corner_vertices, unit)
+    corners = scene.vertices[scene.corner_vertices[triangles]]
+    area = 0.5 * np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])[:, 2]
+    assert np.all(area > 0)                                   # same orientation as the face
+    assert np.bincount(face, area).tolist() == pytest.approx([3.0, 0.25])
+    assert np.bincount(face).tolist() == [4, 2]               # n - 2 triangles each
+
+
+def test_two_sided_faces_get_back_twins():
+    _, patches = patches_of([SQUARE], 0.5, two_sided=True)
+    front = np.flatnonzero(patches.side > 0)
+    back = patches.twin[front]
+    assert np.all(patches.side[back] < 0) and np.all(patches.twin[back] == front)
+    assert np.allclose(patches.normals[back], -patches.normals[front])
+    assert np.allclose(patches.centres[back], patches.centres[front])
+
+
+def test_nodes_are_shared_within_a_surface_only():
+    left = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
+    right = [[1, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0]]
+    _, same = patches_of([left, right], 1.0, surface=[0, 0])
+    _, split = patches_of([left, right], 1.0, surface=[0, 1])
+    assert len(same.node_positions) == 6 and len(split.node_positions) == 8
+
+
+def test_node_values_are_area_weighted_means():
+    big = [[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]]
+    small = [[2, 0, 0], [3, 0, 0], [3, 2, 0], [2, 2, 0]]
+    scene, patches = patches_of([big, small], 10.0, surface=[0, 0])
+    values = np.where(patches.face[:, None] == 0, 1.0, 4.0) * np.ones((1, 3))
+    nodes = shading.node_values(patches, values)
+    corners = shading.corner_values(patches, nodes)
+    shared = np.isclose(scene.vertices[scene.corner_vertices][:, 0], 2.0)
+    # area 4 at value 1 and area 2 at value 4: (4·1 + 2·4) / 6 = 2
+    assert np.allclose(corners[shared], 2.0)
+    assert np.allclose(corners[scene.vertices[scene.corner_vertices][:, 0] == 0], 1.0)
+    assert np.allclose(shading.radiance(np.full((1, 3), np.pi)), 1.0)

@@ -1,0 +1,121 @@
+"""The ray-cast render shows what the bake computed, where the camera says it is."""
+
+import numpy as np
+import pytest
+
+from goral.core import render
+from goral.core.bake import BakeSettings, bake
+from goral.core.camera import Camera
+from goral.core.geometry import PatchGeometry
+from goral.core.patches import subdivide
+from goral.core.samples import furnace_box
+from goral.core.scene import Scene, check
+
+SQUARE = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]     # faces +z
+
+
+def looking_down(height=5.0, **kw):
+    """Orthographic camera above the unit square's centre, looking down -z, x right, y up."""
+    matrix = np.eye(4)
+    matrix[:3, 3] = (0.5, 0.5, height)
+    kw.setdefault("projection", "orthographic")
+    kw.setdefault("ortho_scale", 1.0)
+    kw.setdefault("resolution_x", 8)
+    kw.setdefault("resolution_y", 8)
+    return Camera(matrix, **kw)
+
+
+def geometry_of(polygons, size=1.0, two_sided=False):
+    scene = Scene.from_polygons(polygons, rho=0.5, emission=1.0, two_sided=two_sided)
+    return PatchGeometry(subdivide(check(scene), size))
+
+
+def test_a_view_of_nothing_is_black():
+    geometry = geometry_of([SQUARE])
+    matrix = np.eye(4)
+    matrix[:3, 3] = (0.5, 0.5, -5.0)
+    matrix[:3, 2] = (0, 0, 1)        # looks down -z from below the square, at empty space
+    matrix[:3, 1] = (0, 1, 0)
+    matrix[:3, 0] = (-1, 0, 0)
+    image = render.render(geometry, np.ones((len(geometry.patches.node_positions), 3)), np.zeros(3),
+                          Camera(matrix, resolution_x=16, resolution_y=8))
+    assert image.shape == (8, 16, 3) and image.dtype == np.float32
+    assert np.all(image == 0)
+
+
+def test_escaping_rays_show_the_sky():
+    geometry = geometry_of([SQUARE])
+    sky = np.array([0.1, 0.2, 0.3])
+    image = render.render(geometry, np.zeros((len(geometry.patches.node_positions), 3)), sky,
+                          looking_down(ortho_scale=4.0, resolution_x=16, resolution_y=16), aa=1)
+    assert np.allclose(image[0, 0], sky) and np.allclose(image[8, 8], 0.0)
+
+
+def test_inside_a_furnace_every_pixel_is_the_closed_form():
+    result = bake(furnace_box(rho=0.5, emission=1.0), BakeSettings(patch_size=0.25))
+    matrix = np.eye(4)
+    matrix[:3, 3] = (0.5, 0.5, 0.5)
+    camera = Camera(matrix, lens_mm=18, resolution_x=32, resolution_y=24)
+    image = render.render(result.geometry, result.node_radiance, np.zeros(3), camera, aa=2)
+    assert np.allclose(image, 1.0 / (1 - 0.5), rtol=5e-3)
+
+
+def test_radiance_is_interpolated_across_a_patch():
+    geometry = geometry_of([SQUARE])
+    node_radiance = np.repeat(geometry.patches.node_positions[:, :1], 3, axis=1)  # L = x
+    image = render.render(geometry, node_radiance, np.zeros(3), looking_down(), aa=8)
+    pixel_centres_x = (np.arange(8) + 0.5) / 8      # a linear L averages to its pixel-centre value
+    assert np.allclose(image[:, :, 0], pixel_centres_x[None, :], atol=2e-3)
+
+
+def test_the_back_of_a_one_sided_face_is_black_and_a_two_sided_one_is_lit():
+    below = looking_down(height=-5.0)
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])         # turn the camera over to look up at the square
+    camera = Camera(below.matrix_world @ flip, projection="orthographic", ortho_scale=1.0,
+                    resolution_x=8, resolution_y=8)
+    one = geometry_of([SQUARE])
+    two = geometry_of([SQUARE], two_sided=True)
+    sky = np.full(3, 0.5)
+    lit_one = render.render(one, np.ones((len(one.patches.node_positions), 3)), sky, camera, aa=1)
+    lit_two = render.render(two, np.ones((len(two.patches.node_positions), 3)), sky, camera, aa=1)
+    assert np.all(lit_one == 0) and np.allclose(lit_two, 1.0)
+
+
+def test_projected_points_land_on_their_pixels():
+    # A tiny emissive square at a known point shows up at the pixel computed by hand.
+    centre = np.array([0.3, 2.0, 0.4])
+    offsets = ([-0.01, 0, -0.01], [0.01, 0, -0.01], [0.01, 0, 0.01], [-0.01, 0, 0.01])  # faces -y
+    geometry = geometry_of([[list(centre + d) for d in offsets]])
+    matrix = np.eye(4)
+    matrix[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]   # at the origin, looking along +y, z up
+    camera = Camera(matrix, lens_mm=50, resolution_x=64, resolution_y=48)
+    image = render.render(geometry, np.ones((len(geometry.patches.node_positions), 3)), np.zeros(3),
+                          camera, aa=4)
+    # 36 mm sensor over 64 px at 50 mm: 1 m at 2 m depth spans 0.5 · 50/36 · 64 = 44.4 px.
+    column = 32 + 0.3 / 2 * 50 / 36 * 64      # 45.3
+    row = 24 - 0.4 / 2 * 50 / 36 * 64         # 6.2 (rows count down from the top)
+    assert np.unravel_index(np.argmax(image[:, :, 0]), image.shape[:2]) == (int(row), int(column))
+    side = 0.02 / 2 * 50 / 36 * 64            # the square's size in pixels, 0.89
+    assert image[:, :, 0].sum() == pytest.approx(side ** 2, rel=0.25)
+
+
+def test_near_clip_hides_what_is_closer():
+    geometry = geometry_of([SQUARE])
+    ones = np.ones((len(geometry.patches.node_positions), 3))
+    seen = render.render(geometry, ones, np.zeros(3), looking_down(height=0.5, clip_start=0.1), aa=1)
+    hidden = render.render(geometry, ones, np.zeros(3), looking_down(height=0.5, clip_start=0.6), aa=1)
+    assert np.all(seen == 1) and np.all(hidden == 0)
+
+
+def test_tiles_cover_the_image_once_and_renders_repeat_exactly():
+    camera = looking_down(resolution_x=150, resolution_y=70)
+    tiles = render.tiles(camera)
+    covered = np.zeros((70, 150), int)
+    for x0, y0, x1, y1 in tiles:
+        covered[y0:y1, x0:x1] += 1
+    assert np.all(covered == 1) and len(tiles) == 3 * 2
+    geometry = geometry_of([SQUARE])
+    values = np.repeat(geometry.patches.node_positions[:, :1], 3, axis=1)
+    first = render.render(geometry, values, np.zeros(3), camera, aa=3, seed=4)
+    again = render.render(geometry, values, np.zeros(3), camera, aa=3, seed=4)
+    assert np.array_equal(first, again)

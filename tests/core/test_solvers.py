@@ -1,0 +1,98 @@
+"""Solvers against the furnace's closed form and against each other."""
+
+import numpy as np
+import pytest
+
+from goral.core import solvers
+from goral.core.bake import BakeSettings, bake
+from goral.core.errors import SceneError
+from goral.core.formfactors import FormFactorSettings
+from goral.core.samples import cornell_box, furnace_box
+
+METHODS = ["lu", "jacobi", "gauss_seidel", "progressive"]
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("rho, tolerance", [(0.5, 5e-3), (0.9, 2e-2)])
+def test_furnace_gives_emission_over_one_minus_rho(method, rho, tolerance):
+    emitted_radiance = 2.0
+    result = bake(furnace_box(rho=rho, emission=emitted_radiance),
+                  BakeSettings(patch_size=0.25, solver=method, tolerance=1e-7))
+    expected = np.pi * emitted_radiance / (1 - rho)   # exitance B = E / (1 - ρ), E = π·L_e
+    assert np.allclose(result.solution.radiosity, expected, rtol=tolerance)
+    # and at the corners, as radiance L = B / π
+    assert np.allclose(result.corner_radiance, emitted_radiance / (1 - rho), rtol=tolerance)
+
+
+@pytest.fixture(scope="module")
+def cornell_system():
+    result = bake(cornell_box(), BakeSettings(patch_size=0.1, form_factors=FormFactorSettings(samples=1)))
+    return result.form_factors, result.patches.rho, result.emitted, result.patches.areas
+
+
+@pytest.mark.parametrize("method", ["jacobi", "gauss_seidel", "progressive"])
+def test_iterative_solvers_agree_with_lu_on_a_cornell_box(cornell_system, method):
+    F, rho, emitted, areas = cornell_system
+    exact = solvers.solve("lu", F, rho, emitted, areas)
+    other = solvers.solve(method, F, rho, emitted, areas, tolerance=1e-7)
+    assert other.iterations > 1 and other.residual < 1e-6
+    assert np.abs(other.radiosity - exact.radiosity).max() <= 1e-4 * np.abs(exact.radiosity).max()
+    lit = exact.radiosity > 1e-3 * exact.radiosity.max()
+    assert np.allclose(other.radiosity[lit], exact.radiosity[lit], rtol=1e-4)
+
+
+def test_lu_reports_one_iteration_and_its_residual(cornell_system):
+    F, rho, emitted, areas = cornell_system
+    result = solvers.solve("lu", F, rho, emitted, areas)
+    assert result.iterations == 1 and result.residual < 1e-12
+    assert result.residual == solvers.residual(np.asarray(F, float), rho, emitted, result.radiosity)
+
+
+def test_solution_satisfies_the_system_by_hand():
+    # Two facing patches: B1 = E1 + ρ1 F12 B2, B2 = E2 + ρ2 F21 B1, solved on paper.
+    F = np.array([[0.0, 0.2], [0.4, 0.0]])
+    rho = np.array([[0.5] * 3, [0.8] * 3])
+    emitted = np.array([[1.0] * 3, [0.0] * 3])
+    b1 = 1.0 / (1 - 0.5 * 0.2 * 0.8 * 0.4)
+    b2 = 0.8 * 0.4 * b1
+    for method in METHODS:
+        result = solvers.solve(method, F, rho, emitted, tolerance=1e-12)
+        assert np.allclose(result.radiosity[:, 0], [b1, b2], rtol=1e-9), method
+
+
+def test_progressive_previews_converge_with_the_ambient_term(cornell_system):
+    F, rho, emitted, areas = cornell_system
+    exact = solvers.solve("lu", F, rho, emitted, areas).radiosity
+    previews = []
+    solvers.solve("progressive", F, rho, emitted, areas, tolerance=1e-6,
+                  preview=lambda B, shots: previews.append((shots, B.copy())))
+    assert len(previews) >= 3
+    power = [(areas[:, None] * B).sum(axis=0) / (areas[:, None] * exact).sum(axis=0) for _, B in previews]
+    assert np.all(np.abs(power[0] - 1) < 0.1)            # already close to the final light
+    errors = [np.abs(B - exact).mean() for _, B in previews]
+    assert errors[-1] < errors[0]
+
+
+def test_ambient_term_is_exact_in_total_power_for_a_closed_uniform_box():
+    # In a closed box of uniform ρ every unshot watt will still be reflected ρ/(1-ρ)
+    # times over, which is exactly what Cohen's ambient term adds.
+    result = bake(furnace_box(rho=0.7), BakeSettings(patch_size=0.25))
+    F, rho, emitted, areas = (result.form_factors, result.patches.rho, result.emitted,
+                              result.patches.areas)
+    exact_power = (areas[:, None] * result.solution.radiosity).sum(axis=0)
+    previews = []
+    solvers.solve("progressive", F, rho, emitted, areas, tolerance=1e-6,
+                  preview=lambda B, shots: previews.append((areas[:, None] * B).sum(axis=0)))
+    # Exact but for the form factors' own reciprocity error (shooting uses columns of F).
+    assert previews and np.allclose(previews, exact_power, rtol=3e-3)
+
+
+def test_unknown_solver_lists_the_valid_ones(cornell_system):
+    F, rho, emitted, areas = cornell_system
+    with pytest.raises(SceneError, match="lu, jacobi, gauss_seidel, progressive"):
+        solvers.solve("cholesky", F, rho, emitted, areas)
+
+
+def test_shapes_are_checked():
+    with pytest.raises(ValueError, match="got"):
+        solvers.solve("lu", np.zeros((3, 3)), np.zeros((2, 3)), np.zeros((3, 3)))
