@@ -14,6 +14,7 @@ from .core.errors import GoralError
 
 EXIT_OK = 0
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,8 @@ def _demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resolution", default="512x512", help="WxH (default: %(default)s)")
     parser.add_argument("--aa", type=int, default=3, help="anti-aliasing samples per pixel edge "
                         "(default: %(default)s)")
+    parser.add_argument("--view", default="Standard", help="OpenColorIO view transform of the PNG, "
+                        "e.g. Standard, AgX, Filmic (default: %(default)s)")
 
 
 def _run_demo(args: argparse.Namespace) -> int:
@@ -80,6 +83,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     from .core import bake, images, render, samples
 
     width, height = _resolution(args.resolution)
+    images.check_display(view=args.view)  # a typo fails now, not after the bake
     result = bake.bake(samples.cornell_box(), bake.BakeSettings(patch_size=args.patch_size),
                        progress=_print_progress)
     image = render.render(result.geometry, result.node_radiance, result.checked.scene.sky,
@@ -87,7 +91,7 @@ def _run_demo(args: argparse.Namespace) -> int:
                           progress=_print_progress)
     out = Path(args.out)
     exr = images.write_exr(out / "cornell_box.exr", image)
-    png = images.write_png(out / "cornell_box.png", image)
+    png = images.write_png(out / "cornell_box.png", image, view=args.view)
     solution = result.solution
     print(f"{len(result.patches)} patches, {result.rays} rays; form factors "
           f"{result.seconds['form_factors']:.1f} s, solve ({solution.method}) "
@@ -152,3 +156,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GoralError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{parser.prog}: error: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED

@@ -218,14 +218,7 @@ def to_display(
         raise SceneError(f"exposure must be a finite number of stops, got {exposure!r}")
     if not (math.isfinite(gamma) and gamma > 0.0):
         raise SceneError(f"gamma must be a positive number, got {gamma!r}")
-    path = find_config(config)
-    views = available_views(path, display)
-    _check_choice("view", view, views, f"display {display!r}")
-    looks = available_looks(view, path)
-    if look not in looks and f"{view} - {look}" in looks:
-        look = f"{view} - {look}"
-    _check_choice("look", look, looks, f"view {view!r}")
-
+    path, look = check_display(view, look, display, config)
     scaled = pixels * np.float32(2.0**exposure)
     if path is None:
         shown = _srgb_oetf(scaled) if view == "Standard" else scaled
@@ -245,6 +238,27 @@ def to_display(
         # OCIO's ExponentTransform, which Blender uses here, clamps negatives to 0.
         shown = np.maximum(shown, 0.0) ** np.float32(1.0 / gamma)
     return shown.astype(np.float32, copy=False)
+
+
+def check_display(
+    view: str = "Standard",
+    look: str = "None",
+    display: str = "sRGB",
+    config: str | os.PathLike | None = None,
+) -> tuple[str | None, str]:
+    """Check view, look and display names before any work is done.
+
+    Returns the config path (None for the built-in fallback) and the look's full
+    name; raises SceneError listing the valid names.
+    """
+    path = find_config(config)
+    views = available_views(path, display)
+    _check_choice("view", view, views, f"display {display!r}")
+    looks = available_looks(view, path)
+    if look not in looks and f"{view} - {look}" in looks:
+        look = f"{view} - {look}"
+    _check_choice("look", look, looks, f"view {view!r}")
+    return path, look
 
 
 def _check_buf(buf: oiio.ImageBuf, what: str) -> None:

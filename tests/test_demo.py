@@ -28,3 +28,12 @@ def test_bad_resolution_is_a_usage_error(tmp_path):
     assert done.returncode == 2
     assert done.stderr.strip().splitlines()[-1].startswith("goral: error: resolution must look like")
     assert not (tmp_path / "o").exists()
+
+
+def test_unknown_view_fails_before_anything_is_written(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "goral", "demo", "--out", str(tmp_path / "o"),
+                           "--view", "Filmish"], capture_output=True, text=True)
+    assert done.returncode == 2
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("goral: error: unknown view 'Filmish'") and "AgX" in last
+    assert not (tmp_path / "o").exists()
