@@ -33,6 +33,7 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
     (k, 3) float64, W/m² per band
     """
     total = np.zeros((len(points), 3))
+    origins = _lifted(points, normals, geometry)
     for index in range(len(lamps)):
         kind = lamps.kind[index]
         if kind == "sun":
@@ -40,7 +41,7 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
             value = np.maximum(normals @ -lamps.direction[index], 0.0)
             lit = value > 0
             if geometry is not None and lit.any():
-                lit[lit] = ~geometry.tracer.occluded_towards(points[lit], towards[lit])
+                lit[lit] = ~geometry.tracer.occluded_towards(origins[lit], towards[lit])
         else:
             offset = lamps.position[index] - points
             distance = np.linalg.norm(offset, axis=1)
@@ -53,9 +54,14 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
             lit = value > 0
             if geometry is not None and lit.any():
                 target = np.broadcast_to(lamps.position[index], points.shape)
-                lit[lit] = ~geometry.tracer.occluded(points[lit], target[lit])
+                lit[lit] = ~geometry.tracer.occluded(origins[lit], target[lit])
         total += np.where(lit, value, 0.0)[:, None] * lamps.power[index]
     return total
+
+
+def _lifted(points, normals, geometry):
+    """Shadow-ray origins just off the surface; the light itself is measured on it."""
+    return points if geometry is None else points + geometry.tracer.epsilon * normals
 
 
 def spot_falloff(cos_axis: np.ndarray, size: float, blend: float) -> np.ndarray:
@@ -91,7 +97,7 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
         if geometry is not None and len(seen):
             uv = shuffled_strata(len(seen), per_axis, rng).reshape(-1, 2)
             targets = _points_on_polygon(polygon, uv)
-            sources = np.repeat(points[seen], per_axis * per_axis, axis=0)
+            sources = np.repeat(_lifted(points[seen], normals[seen], geometry), per_axis * per_axis, axis=0)
             blocked = geometry.tracer.occluded(sources, targets).reshape(len(seen), -1)
             value[seen] *= 1.0 - blocked.mean(axis=1)
         total += np.pi * value[:, None] * radiance
@@ -123,7 +129,7 @@ def direct_irradiance(geometry: PatchGeometry, lamps: Lamps, emitters: AreaEmitt
     points = patch_points(geometry, rows, per_axis)
     r, s, _ = points.shape
     normals = np.repeat(geometry.patches.normals[rows], s, axis=0)
-    flat = points.reshape(-1, 3) + geometry.tracer.epsilon * normals  # off the surface, for shadow rays
+    flat = points.reshape(-1, 3)
     total = np.zeros((r * s, 3))
     if len(lamps):
         total += lamp_irradiance(lamps, flat, normals, geometry)

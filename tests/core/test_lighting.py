@@ -109,3 +109,20 @@ def test_spot_cone_and_blend():
     # Blend 0.5: smoothstep across the outer half of (1 − cos(size/2)) of cosine
     mid = cos_half + 0.25 * (1 - cos_half)
     assert spot_falloff(np.array([mid]), size, 0.5)[0] == pytest.approx(0.5)
+
+
+def test_point_lamp_over_a_large_plane_through_the_bake():
+    # One midpoint per patch (light_samples=1), so each patch's direct irradiance is
+    # the irradiance at its centre: I cos θ / d² with I = P / 4π, checked at several patches.
+    lamps = Lamps.make([{"kind": "point", "position": (0, 0, 2), "power": (100, 100, 100)}])
+    scene = Scene.from_polygons([plane(4.0)], rho=RHO, two_sided=False, lamps=lamps)
+    result = bake(scene, BakeSettings(patch_size=0.5, light_samples=1))
+    centres = result.patches.centres
+    for x, y in ((0.25, 0.25), (1.75, 0.25), (-3.75, 3.75), (0.75, -2.25)):
+        patch = np.flatnonzero(np.all(np.isclose(centres[:, :2], (x, y)), axis=1))
+        assert len(patch) == 1
+        squared = x * x + y * y + 4.0
+        by_hand = 100 / (4 * np.pi) * (2.0 / np.sqrt(squared)) / squared
+        assert result.direct[patch[0]] == pytest.approx([by_hand] * 3, rel=1e-9)
+        # a single plane sees nothing of itself: its radiosity is its reflected direct light
+        assert result.solution.radiosity[patch[0]] == pytest.approx(RHO * result.direct[patch[0]])
