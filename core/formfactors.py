@@ -9,7 +9,7 @@ import numpy as np
 
 from .errors import SceneError
 from .geometry import PatchGeometry
-from .sampling import cosine_directions, job_rng, shuffled_strata, stratified_square
+from .sampling import cosine_directions, job_rng, shuffled_strata
 
 # Point-to-polygon evaluations held in memory at once (each carries an 8-corner polygon).
 CHUNK = 1 << 17
@@ -158,11 +158,9 @@ def _analytic(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorSet
     """
     patches, tracer = geometry.patches, geometry.tracer
     n, r, s = len(patches), len(rows), settings.samples * settings.samples
-    # Receiving points sit at the centres of their strata (midpoint quadrature): the
-    # integrand is smooth but for a log-type kink at shared edges, where jitter only adds noise.
-    centres = (np.stack(np.meshgrid(*2 * [np.arange(settings.samples)], indexing="ij"), -1)
-               .reshape(-1, 2) + 0.5) / settings.samples
-    x = patches.sample_points(np.repeat(rows, s), np.tile(centres, (r, 1))).reshape(r, s, 3)
+    # Receiving points sit at the centres of their strata: the integrand is smooth but
+    # for a log-type kink at shared edges, where jitter would only add noise.
+    x = patches.stratum_points(rows, settings.samples)
     normals = patches.normals[rows]
     matrix = np.zeros((r, n))
     columns = max(1, CHUNK // max(1, r * s))

@@ -10,15 +10,6 @@ from .sampling import job_rng, shuffled_strata
 from .scene import AreaEmitters, Lamps
 
 
-def patch_points(geometry: PatchGeometry, rows: np.ndarray, per_axis: int) -> np.ndarray:
-    """Midpoints of per_axis × per_axis strata of each patch, (r, per_axis², 3)."""
-    grid = (np.stack(np.meshgrid(*2 * [np.arange(per_axis)], indexing="ij"), -1)
-            .reshape(-1, 2) + 0.5) / per_axis
-    s = len(grid)
-    return geometry.patches.sample_points(np.repeat(rows, s), np.tile(grid, (len(rows), 1))
-                                          ).reshape(len(rows), s, 3)
-
-
 def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
                     geometry: PatchGeometry | None = None) -> np.ndarray:
     """Irradiance from point, spot and sun lamps at points, with hard shadows.
@@ -126,7 +117,7 @@ def direct_irradiance(geometry: PatchGeometry, lamps: Lamps, emitters: AreaEmitt
     patch; the sky adds π·L_sky times the share of the patch's hemisphere that escapes.
     """
     rows = np.arange(start, stop)
-    points = patch_points(geometry, rows, per_axis)
+    points = geometry.patches.stratum_points(rows, per_axis)
     r, s, _ = points.shape
     normals = np.repeat(geometry.patches.normals[rows], s, axis=0)
     flat = points.reshape(-1, 3)

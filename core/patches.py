@@ -9,6 +9,7 @@ import numpy as np
 
 from .errors import SceneError
 from .polygons import triangulate
+from .sampling import stratum_centres
 from .scene import CheckedScene
 
 # A back patch lists its corners in reverse, so its normal flips; slot k of the front
@@ -88,6 +89,13 @@ class Patches:
         root = np.sqrt(s)  # square → triangle with uniform density
         tri = (1 - root) * c[:, 0] + root * (1 - t) * c[:, 1] + root * t * c[:, 2]
         return np.where(self.is_triangle[patch, None], tri, quad)
+
+
+    def stratum_points(self, rows: np.ndarray, per_axis: int) -> np.ndarray:
+        """Centres of per_axis × per_axis strata of each patch in rows, (r, per_axis², 3)."""
+        centres = stratum_centres(per_axis)
+        points = self.sample_points(np.repeat(rows, len(centres)), np.tile(centres, (len(rows), 1)))
+        return points.reshape(len(rows), len(centres), 3)
 
 
 def subdivide(checked: CheckedScene, patch_size: float) -> Patches:

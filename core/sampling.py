@@ -13,6 +13,19 @@ def job_rng(seed: int, *identity: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, *identity])))
 
 
+def _cells(per_axis: int) -> np.ndarray:
+    i, j = np.meshgrid(np.arange(per_axis), np.arange(per_axis), indexing="ij")
+    return np.stack([i.ravel(), j.ravel()], axis=1).astype(float)
+
+
+def stratum_centres(per_axis: int) -> np.ndarray:
+    """Centres of the per_axis × per_axis strata of the unit square, (per_axis², 2).
+
+    Midpoint quadrature: for smooth integrands it beats jitter, which only adds noise.
+    """
+    return (_cells(per_axis) + 0.5) / per_axis
+
+
 def stratified_square(count: int, per_axis: int, rng: np.random.Generator) -> np.ndarray:
     """Jittered per_axis × per_axis samples of the unit square, for ``count`` independent sets.
 
@@ -20,9 +33,7 @@ def stratified_square(count: int, per_axis: int, rng: np.random.Generator) -> np
     -------
     (count, per_axis**2, 2) float64 in [0, 1)
     """
-    i, j = np.meshgrid(np.arange(per_axis), np.arange(per_axis), indexing="ij")
-    cells = np.stack([i.ravel(), j.ravel()], axis=1).astype(float)
-    return (cells[None] + rng.random((count, per_axis * per_axis, 2))) / per_axis
+    return (_cells(per_axis)[None] + rng.random((count, per_axis * per_axis, 2))) / per_axis
 
 
 def shuffled_strata(count: int, per_axis: int, rng: np.random.Generator) -> np.ndarray:
