@@ -86,7 +86,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     images.check_display(view=args.view)  # a typo fails now, not after the bake
     result = bake.bake(samples.cornell_box(), bake.BakeSettings(patch_size=args.patch_size),
                        progress=_print_progress)
-    image = render.render(result.geometry, result.node_radiance, result.checked.scene.sky,
+    image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky,
                           samples.cornell_camera(width, height), aa=args.aa,
                           progress=_print_progress)
     out = Path(args.out)

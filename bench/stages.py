@@ -97,7 +97,7 @@ def measure(scene: Scene, patch_size: float, resolution: tuple[int, int],
 
     camera = samples.cornell_camera(*resolution)
     for aa in (1, 2):
-        seconds, _ = timed(lambda: render.render(baked.geometry, baked.node_radiance,
+        seconds, _ = timed(lambda: render.render(baked.geometry, baked.node_irradiance,
                                                  checked.scene.sky, camera, aa=aa), repeats)
         rows.append(row("render", f"{resolution[0]}×{resolution[1]}, aa={aa}", seconds, "render",
                         f"{resolution[0] * resolution[1] * aa * aa:,} camera rays"))

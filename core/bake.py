@@ -67,7 +67,8 @@ class Bake:
     solution : the solver's result (radiosity B (n, 3))
     irradiance : (n, 3) all light arriving at each patch, H = direct + F·B
     node_radiance : (q, 3) radiance B/π averaged at shading nodes
-    corner_radiance : (c, 3) at the scene's corners, front side
+    node_irradiance : (q, 3) H/π averaged at shading nodes (lighting without albedo)
+    corner_radiance, corner_irradiance : (c, 3) the same at the scene's corners, front side
     seconds : per stage; rays : all rays cast
     """
 
@@ -81,7 +82,9 @@ class Bake:
     solution: solvers.Solution
     irradiance: np.ndarray
     node_radiance: np.ndarray
+    node_irradiance: np.ndarray
     corner_radiance: np.ndarray
+    corner_irradiance: np.ndarray
     seconds: dict
     rays: int
 
@@ -126,6 +129,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
 
     irradiance = direct + F.astype(np.float64) @ solution.radiosity
     node_radiance = shading.node_values(patches, shading.radiance(solution.radiosity))
-    corner_radiance = shading.corner_values(patches, node_radiance)
+    node_irradiance = shading.node_values(patches, irradiance / np.pi)
     return Bake(checked, patches, geometry, F, escape, direct, emitted, solution, irradiance,
-                node_radiance, corner_radiance, seconds, rays)
+                node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
+                shading.corner_values(patches, node_irradiance), seconds, rays)

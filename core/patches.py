@@ -9,6 +9,7 @@ import numpy as np
 
 from .errors import SceneError
 from .polygons import triangulate
+from . import textures
 from .sampling import stratum_centres
 from .scene import CheckedScene
 
@@ -35,6 +36,9 @@ class Patches:
     nodes : (p, 4) int64, shading node of each corner (shared within a surface and side)
     node_positions : (q, 3) float64
     corner_nodes : (c,) int64, the front-side node at each scene corner
+    uv : (p, 4, 2) float64, texture coordinates of the corners (zero without UVs)
+    texture : (p,) int64, the face's albedo texture, -1 for none (rho is then its mean)
+    textures : the scene's textures, (h, w, 3) float32 each
     """
 
     corners: np.ndarray
@@ -50,6 +54,9 @@ class Patches:
     nodes: np.ndarray
     node_positions: np.ndarray
     corner_nodes: np.ndarray
+    uv: np.ndarray
+    texture: np.ndarray
+    textures: tuple
 
     def __len__(self) -> int:
         return len(self.areas)
@@ -83,12 +90,21 @@ class Patches:
         -------
         (k, 3) float64
         """
-        c = self.corners[patch]
-        s, t = uv[:, 0:1], uv[:, 1:2]
-        quad = (1 - s) * (1 - t) * c[:, 0] + s * (1 - t) * c[:, 1] + s * t * c[:, 2] + (1 - s) * t * c[:, 3]
-        root = np.sqrt(s)  # square → triangle with uniform density
-        tri = (1 - root) * c[:, 0] + root * (1 - t) * c[:, 1] + root * t * c[:, 2]
-        return np.where(self.is_triangle[patch, None], tri, quad)
+        return _map_square(self.corners[patch], self.is_triangle[patch], uv)
+
+    def albedo(self, patch: np.ndarray, slots: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """Reflectance at points given by barycentric weights of three corner slots, (k, 3).
+
+        Textured patches read their texture there; the others have one colour.
+        """
+        result = self.rho[patch].copy()
+        for index, texture in enumerate(self.textures):
+            chosen = np.flatnonzero(self.texture[patch] == index)
+            if len(chosen):
+                uv = np.einsum("kc,kcd->kd", weights[chosen],
+                               self.uv[patch[chosen, None], slots[chosen]])
+                result[chosen] = textures.lookup(texture, uv)
+        return result
 
 
     def stratum_points(self, rows: np.ndarray, per_axis: int) -> np.ndarray:
@@ -96,6 +112,16 @@ class Patches:
         centres = stratum_centres(per_axis)
         points = self.sample_points(np.repeat(rows, len(centres)), np.tile(centres, (len(rows), 1)))
         return points.reshape(len(rows), len(centres), 3)
+
+
+def _map_square(c: np.ndarray, is_triangle: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Points of (k, 4, d) corner sets from unit-square points: bilinear on quads,
+    area-uniform on triangles."""
+    s, t = uv[:, 0:1], uv[:, 1:2]
+    quad = (1 - s) * (1 - t) * c[:, 0] + s * (1 - t) * c[:, 1] + s * t * c[:, 2] + (1 - s) * t * c[:, 3]
+    root = np.sqrt(s)  # square → triangle with uniform density
+    tri = (1 - root) * c[:, 0] + root * (1 - t) * c[:, 1] + root * t * c[:, 2]
+    return np.where(is_triangle[:, None], tri, quad)
 
 
 def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
@@ -114,31 +140,35 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
     other = usable.copy()
     other[quad_faces] = False
     pieces, piece_face, piece_tri = [], [], []
+    # Texture coordinates ride along as two more coordinates of every corner.
+    uv = np.zeros((len(corners), 2)) if scene.uv is None else np.asarray(scene.uv, float)
+    points = np.concatenate([v[corners], uv], axis=1)           # (c, 5) per corner
 
-    quads = v[corners[starts[quad_faces][:, None] + np.arange(4)]]
-    along = np.maximum(_length(quads[:, 1] - quads[:, 0]), _length(quads[:, 2] - quads[:, 3]))
-    across = np.maximum(_length(quads[:, 3] - quads[:, 0]), _length(quads[:, 2] - quads[:, 1]))
+    quads = points[starts[quad_faces][:, None] + np.arange(4)]
+    xyz = quads[..., :3]
+    along = np.maximum(_length(xyz[:, 1] - xyz[:, 0]), _length(xyz[:, 2] - xyz[:, 3]))
+    across = np.maximum(_length(xyz[:, 3] - xyz[:, 0]), _length(xyz[:, 2] - xyz[:, 1]))
     m = _cuts(along, patch_size)
     n = _cuts(across, patch_size)
     for mm, nn in set(zip(m.tolist(), n.tolist())):
         chosen = (m == mm) & (n == nn)
         weights = _grid_weights(mm, nn)                        # (mm*nn, 4, 4)
-        pts = np.einsum("gck,fkd->fgcd", weights, quads[chosen])  # (faces, mm*nn, 4, 3)
-        pieces.append(pts.reshape(-1, 4, 3))
+        pts = np.einsum("gck,fkd->fgcd", weights, quads[chosen])  # (faces, mm*nn, 4, 5)
+        pieces.append(pts.reshape(-1, 4, 5))
         piece_face.append(np.repeat(quad_faces[chosen], mm * nn))
         piece_tri.append(np.zeros(chosen.sum() * mm * nn, bool))
 
     tri_corner, tri_face = triangulate(v, starts, corners, np.where(other[:, None], checked.normals, 0))
     if len(tri_corner):
-        tris = v[corners[tri_corner]]
-        longest = _length(tris - tris[:, [1, 2, 0]]).max(axis=1)
+        tris = points[tri_corner]
+        longest = _length(tris[..., :3] - tris[:, [1, 2, 0], :3]).max(axis=1)
         k = _cuts(longest, patch_size)
         for kk in np.unique(k):
             chosen = k == kk
             weights = _triangle_weights(int(kk))                 # (kk*kk, 3, 3)
             pts = np.einsum("gck,fkd->fgcd", weights, tris[chosen])
             pts = np.concatenate([pts, pts[:, :, 2:3]], axis=2)  # repeat the last corner
-            pieces.append(pts.reshape(-1, 4, 3))
+            pieces.append(pts.reshape(-1, 4, 5))
             piece_face.append(np.repeat(tri_face[chosen], kk * kk))
             piece_tri.append(np.ones(chosen.sum() * kk * kk, bool))
     front = np.concatenate(pieces)
@@ -151,7 +181,8 @@ def _with_back_sides(checked, front, face, is_triangle) -> Patches:
     scene = checked.scene
     back = np.flatnonzero(scene.two_sided[face])
     order = np.where(is_triangle[back, None], BACK_ORDER_TRIANGLE, BACK_ORDER_QUAD)
-    corners = np.concatenate([front, front[back[:, None], order]])
+    both = np.concatenate([front, front[back[:, None], order]])
+    corners, uv = both[..., :3], both[..., 3:]
     count = len(front)
     twin = np.full(len(corners), -1, np.int64)
     twin[back] = count + np.arange(len(back))
@@ -164,8 +195,26 @@ def _with_back_sides(checked, front, face, is_triangle) -> Patches:
     normals = area_vectors / np.where(areas > 0, areas, 1)[:, None]
     centres = np.where(is_triangle[:, None], corners[:, :3].mean(axis=1), corners.mean(axis=1))
     nodes, node_positions, corner_nodes = _weld_nodes(scene, corners, face, side)
-    return Patches(corners, is_triangle, centres, normals, areas, face, side, twin,
-                   scene.rho[face], scene.emission[face], nodes, node_positions, corner_nodes)
+    texture = np.full(len(face), -1, np.int64) if scene.face_texture is None else scene.face_texture[face]
+    rho = scene.rho[face]
+    for index, image in enumerate(scene.textures):
+        rho = _texture_means(rho, texture == index, image, uv, is_triangle)
+    return Patches(corners, is_triangle, centres, normals, areas, face, side, twin, rho,
+                   scene.emission[face], nodes, node_positions, corner_nodes, uv, texture,
+                   tuple(scene.textures))
+
+
+def _texture_means(rho, chosen, image, uv, is_triangle, per_axis: int = 4) -> np.ndarray:
+    """Reflectance of textured patches: the texture's mean over per_axis² points of each."""
+    patch = np.flatnonzero(chosen)
+    if len(patch) == 0:
+        return rho
+    centres = stratum_centres(per_axis)
+    repeated = np.repeat(patch, len(centres))
+    coordinates = _map_square(uv[repeated], is_triangle[repeated], np.tile(centres, (len(patch), 1)))
+    rho = rho.copy()
+    rho[patch] = textures.lookup(image, coordinates).reshape(len(patch), len(centres), 3).mean(axis=1)
+    return rho
 
 
 def _weld_nodes(scene, corners, face, side):

@@ -1,4 +1,5 @@
-"""Ray-cast image of a camera view, with radiance interpolated across patches (Gouraud)."""
+"""Ray-cast image of a camera view: irradiance interpolated across patches (Gouraud) times
+the albedo at each hit, so image textures stay sharp, plus emission."""
 
 from __future__ import annotations
 
@@ -19,14 +20,15 @@ def tiles(camera: Camera, size: int = TILE) -> list[tuple[int, int, int, int]]:
             for x in range(0, camera.resolution_x, size)]
 
 
-def render_tile(geometry: PatchGeometry, node_radiance: np.ndarray, sky: np.ndarray,
+def render_tile(geometry: PatchGeometry, node_irradiance: np.ndarray, sky: np.ndarray,
                 camera: Camera, tile: tuple[int, int, int, int], aa: int = 2,
                 seed: int = 0) -> np.ndarray:
     """One job: the linear radiance of a tile, aa × aa stratified samples per pixel.
 
     Parameters
     ----------
-    node_radiance : (q, 3) float64, radiance at shading nodes
+    node_irradiance : (q, 3) float64, H/π at shading nodes: the radiance a white
+        surface would have there
     sky : (3,) float64, radiance seen where rays escape (Cycles shows the world)
 
     Returns
@@ -40,14 +42,15 @@ def render_tile(geometry: PatchGeometry, node_radiance: np.ndarray, sky: np.ndar
     near, far = camera.clip_distances(directions)
     hits = geometry.tracer.intersect(origins, directions, skip=near)
     hits.triangle[hits.distance > far] = -1
-    colour = shade_hits(geometry, node_radiance, directions, hits, sky)
+    colour = shade_hits(geometry, node_irradiance, directions, hits, sky)
     per_pixel = colour.reshape(y1 - y0, x1 - x0, aa * aa, 3).mean(axis=2)
     return per_pixel.astype(np.float32)
 
 
-def shade_hits(geometry: PatchGeometry, node_radiance: np.ndarray, directions: np.ndarray,
+def shade_hits(geometry: PatchGeometry, node_irradiance: np.ndarray, directions: np.ndarray,
                hits, sky: np.ndarray) -> np.ndarray:
-    """Radiance seen along each ray: Gouraud across the patch on the side it faces, (k, 3).
+    """Radiance seen along each ray, (k, 3): albedo × Gouraud-interpolated H/π + emission,
+    on the side of the patch the ray arrives at.
 
     The back of a one-sided face has no patch and shows black, as it has no light.
     """
@@ -59,13 +62,15 @@ def shade_hits(geometry: PatchGeometry, node_radiance: np.ndarray, directions: n
     order = np.where(patches.is_triangle[np.maximum(front, 0), None], BACK_ORDER_TRIANGLE,
                      BACK_ORDER_QUAD)
     own_slots = np.where(back[:, None], np.take_along_axis(order, slots, axis=1), slots)
-    nodes = patches.nodes[np.maximum(seen, 0)[:, None], own_slots]       # (k, 3)
-    shaded = np.einsum("kc,kcd->kd", weights, node_radiance[nodes])
+    surface = np.maximum(seen, 0)
+    nodes = patches.nodes[surface[:, None], own_slots]                    # (k, 3)
+    lighting = np.einsum("kc,kcd->kd", weights, node_irradiance[nodes])
+    shaded = patches.albedo(surface, own_slots, weights) * lighting + patches.emission[surface]
     colour = np.where(hit[:, None], np.where((seen >= 0)[:, None], shaded, 0.0), sky[None, :])
     return colour
 
 
-def render(geometry: PatchGeometry, node_radiance: np.ndarray, sky: np.ndarray, camera: Camera,
+def render(geometry: PatchGeometry, node_irradiance: np.ndarray, sky: np.ndarray, camera: Camera,
            aa: int = 2, seed: int = 0, run=None, progress=None) -> np.ndarray:
     """The whole view as tile jobs, (h, w, 3) float32 linear radiance.
 
@@ -75,7 +80,7 @@ def render(geometry: PatchGeometry, node_radiance: np.ndarray, sky: np.ndarray, 
 
     run = run or run_here
     tile_list = tiles(camera)
-    jobs = [(geometry, node_radiance, np.asarray(sky, float), camera, tile, aa, seed) for tile in tile_list]
+    jobs = [(geometry, node_irradiance, np.asarray(sky, float), camera, tile, aa, seed) for tile in tile_list]
     tick = None if progress is None else (lambda done: progress("render", done, len(jobs)))
     return assemble(camera, tile_list, run(render_tile, jobs, tick))
 

@@ -101,6 +101,10 @@ class Scene:
     lamps, area_emitters : lights that are not part of the radiosity geometry
     sky : (3,) float64, uniform radiance reached by rays that escape
     object_id : (f,) int64, which object each face belongs to (for reports)
+    uv : (c, 2) float64, texture coordinates of each corner (needed with textures)
+    face_texture : (f,) int64, index into ``textures`` of a face's albedo, -1 for none
+    textures : tuple of (h, w, 3) float32 linear images, row 0 at the top, repeating;
+        a textured face's reflectance is the texture's mean over each patch
     """
 
     vertices: np.ndarray
@@ -114,6 +118,9 @@ class Scene:
     area_emitters: AreaEmitters = field(default_factory=AreaEmitters.none)
     sky: np.ndarray = field(default_factory=lambda: np.zeros(3))
     object_id: np.ndarray | None = None
+    uv: np.ndarray | None = None
+    face_texture: np.ndarray | None = None
+    textures: tuple = ()
 
     @property
     def face_count(self) -> int:
@@ -185,6 +192,8 @@ def check(scene: Scene) -> CheckedScene:
                  "emission must be finite and not negative")
     _check_range("sky radiance", np.asarray(scene.sky).reshape(1, 3), 0.0, np.finfo(float).max,
                  "set a finite, non-negative world colour", items="sky")
+    if scene.face_texture is not None:
+        _check_textures(scene, f, len(corners))
     lamps = scene.lamps
     if len(lamps) and not (np.isfinite(lamps.position).all() and np.isfinite(lamps.power).all()
                            and (lamps.power >= 0).all()):
@@ -216,3 +225,16 @@ def _check_range(name: str, values: np.ndarray, low: float, high: float, fix: st
         bounds = f"[{low:g}, {high:g}]" if high < np.finfo(float).max else f">= {low:g}"
         raise SceneError(f"{name} not finite and {bounds} on {where}, "
                          f"e.g. {values[index[0]].tolist()}: {fix}")
+
+
+def _check_textures(scene: Scene, face_count: int, corner_count: int) -> None:
+    if np.shape(scene.face_texture) != (face_count,):
+        raise SceneError(f"face_texture must be ({face_count},), got {np.shape(scene.face_texture)}")
+    if scene.uv is None or np.shape(scene.uv) != (corner_count, 2):
+        raise SceneError(f"textured faces need uv of shape ({corner_count}, 2), "
+                         f"got {None if scene.uv is None else np.shape(scene.uv)}")
+    if scene.face_texture.max(initial=-1) >= len(scene.textures) or scene.face_texture.min(initial=0) < -1:
+        raise SceneError(f"face_texture must index the {len(scene.textures)} textures or be -1")
+    for index, texture in enumerate(scene.textures):
+        if np.ndim(texture) != 3 or np.shape(texture)[2] != 3 or not np.isfinite(texture).all():
+            raise SceneError(f"texture {index} must be a finite (h, w, 3) image, got {np.shape(texture)}")

@@ -26,7 +26,9 @@ def looking_down(height=5.0, **kw):
 
 
 def geometry_of(polygons, size=1.0, two_sided=False):
-    scene = Scene.from_polygons(polygons, rho=0.5, emission=1.0, two_sided=two_sided)
+    """White, non-emitting faces: the rendered radiance is then the node irradiance H/π."""
+    scene = Scene.from_polygons(polygons, rho=1.0, emission=0.0, two_sided=two_sided,
+                                sky=np.ones(3))
     return PatchGeometry(subdivide(check(scene), size))
 
 
@@ -56,7 +58,7 @@ def test_inside_a_furnace_every_pixel_is_the_closed_form():
     matrix = np.eye(4)
     matrix[:3, 3] = (0.5, 0.5, 0.5)
     camera = Camera(matrix, lens_mm=18, resolution_x=32, resolution_y=24)
-    image = render.render(result.geometry, result.node_radiance, np.zeros(3), camera, aa=2)
+    image = render.render(result.geometry, result.node_irradiance, np.zeros(3), camera, aa=2)
     assert np.allclose(image, 1.0 / (1 - 0.5), rtol=5e-3)
 
 
@@ -119,3 +121,20 @@ def test_tiles_cover_the_image_once_and_renders_repeat_exactly():
     first = render.render(geometry, values, np.zeros(3), camera, aa=3, seed=4)
     again = render.render(geometry, values, np.zeros(3), camera, aa=3, seed=4)
     assert np.array_equal(first, again)
+
+
+def test_image_textures_stay_sharp_while_light_is_smooth():
+    # A 2 × 2 checker of black and white over one patch: the patch's reflectance is the
+    # texture's mean (0.5), but the image shows the checker at full contrast.
+    checker = np.zeros((16, 16, 3), np.float32)
+    checker[:8, :8] = checker[8:, 8:] = 1.0
+    scene = Scene.from_polygons([SQUARE], rho=0.5, emission=0.0, two_sided=False, sky=np.ones(3),
+                                uv=np.array(SQUARE, float)[:, :2], face_texture=np.array([0]),
+                                textures=(checker,))
+    geometry = PatchGeometry(subdivide(check(scene), 1.0))
+    assert np.allclose(geometry.patches.rho, 0.5, atol=1e-9)
+    image = render.render(geometry, np.ones((len(geometry.patches.node_positions), 3)), np.zeros(3),
+                          looking_down(resolution_x=8, resolution_y=8), aa=1)
+    # v = 1 is the texture's top row: the square's top-left quarter is the texture's, white.
+    assert np.all(image[:3, :3] > 0.99) and np.all(image[:3, 5:] < 0.01)
+    assert np.all(image[5:, 5:] > 0.99) and np.all(image[5:, :3] < 0.01)

@@ -1,0 +1,409 @@
+"""On-disk cache of form factors, keyed by geometry and form-factor settings.
+
+F and the escape fractions depend only on the patches' geometry and on
+`FormFactorSettings`, so a re-bake after changing colours, emission or lamps reuses
+them; moving geometry changes the key and recomputes.
+
+File format (one file per key, ``<key>.goralff``, key = 64 hex digits of sha256):
+
+=========  ======================================================================
+offset     content
+=========  ======================================================================
+0          magic ``b"GORALFF\\0"`` (8 bytes)
+8          header length H, uint32 little-endian
+12         H bytes of UTF-8 JSON, space-padded so the payload starts at a multiple
+           of 64 bytes: ``{"format": FORMAT_VERSION, "key": key, "patches": n,
+           "dtype": "<f4", "shapes": [[n, n], [n]], "payload_bytes": 4·n·(n+1),
+           "sha256": hex digest of the payload}``
+12 + H     payload: F, (n, n) float32 little-endian, row-major, then escape, (n,)
+=========  ======================================================================
+
+A file is written to a temporary name in the same folder (``<key>.<random>.goralff.tmp``),
+fsynced, then renamed over the entry with `os.replace`, so readers see either no entry
+or a complete one. Eviction is least-recently-used by modification time, which a hit
+refreshes (access times are unreliable: most systems mount with relatime or noatime).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CacheError
+from .formfactors import FormFactorSettings
+from .patches import Patches
+
+FORMAT_VERSION = 1
+MAGIC = b"GORALFF\0"
+DEFAULT_LIMIT = 8 << 30  # 8 GiB: about twenty n = 10,000 scenes (400 MB each)
+DTYPE = np.dtype("<f4")
+SUFFIX = ".goralff"
+_ENTRY = re.compile(r"[0-9a-f]{64}\.goralff")
+_TEMP = re.compile(r"[0-9a-f]{64}\.[a-z0-9_]+\.goralff\.tmp")
+_KEY = re.compile(r"[0-9a-f]{64}")
+_ALIGN = 64
+_MAX_HEADER = 4096  # far above any real header; bounds what garbage can make us read
+_CHUNK = 16 << 20  # hash and copy in 16 MiB pieces: fast, and no second 400 MB buffer
+# A temporary file untouched this long belongs to a crashed writer, not a running one.
+STALE_TEMP_SECONDS = 60.0
+# The patch arrays F depends on; rho, emission and shading nodes do not change F.
+KEY_ARRAYS = ("corners", "is_triangle", "side", "twin")
+
+
+@dataclass(frozen=True)
+class CacheLookup:
+    """The result of `FormFactorCache.load`.
+
+    Attributes
+    ----------
+    matrix : (n, n) float32 or None, F on a hit
+    escape : (n,) float32 or None, share of each patch's hemisphere open to sky, on a hit
+    status : "hit", "miss" or "corrupt"
+    warning : one line for the user (a discarded file, an unreadable cache), or None
+    """
+
+    matrix: np.ndarray | None
+    escape: np.ndarray | None
+    status: str
+    warning: str | None = None
+
+
+class _Corrupt(Exception):
+    """An entry that is not a complete, current Goral form-factor file; says why."""
+
+
+def cache_key(patches: Patches, settings: FormFactorSettings) -> str:
+    """sha256 hex digest of the patch arrays that determine F, the settings and the format."""
+    count = len(patches.corners)
+    for name in KEY_ARRAYS:
+        expected = (count, 4, 3) if name == "corners" else (count,)
+        if np.shape(getattr(patches, name)) != expected:
+            raise ValueError(f"patch {name} must be {expected}, got {np.shape(getattr(patches, name))}")
+    digest = hashlib.sha256(f"goral form factors, format {FORMAT_VERSION}\n".encode())
+    for name in KEY_ARRAYS:
+        array = np.asarray(getattr(patches, name))
+        # Little-endian bytes with dtype and shape, so equal arrays give one key anywhere.
+        array = np.ascontiguousarray(array, array.dtype.newbyteorder("<"))
+        digest.update(f"{name} {array.dtype.str} {array.shape}\n".encode())
+        digest.update(memoryview(array).cast("B"))
+    fields = dataclasses.asdict(settings)
+    digest.update(json.dumps(fields, sort_keys=True).encode())
+    return digest.hexdigest()
+
+
+def default_folder() -> Path:
+    """The per-user cache folder: $GORAL_CACHE_DIR, else the platform's user cache."""
+    env = os.environ
+    if env.get("GORAL_CACHE_DIR"):
+        return Path(env["GORAL_CACHE_DIR"]).expanduser()
+    if sys.platform == "win32":
+        base = Path(env.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
+        return base / "goral" / "cache" / "form_factors"
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Caches" / "goral" / "form_factors"
+    # The XDG spec says a relative XDG_CACHE_HOME is invalid and must be ignored.
+    xdg = env.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache"
+    return base / "goral" / "form_factors"
+
+
+class FormFactorCache:
+    """Form-factor files in one folder, written once, evicted least recently used first.
+
+    Parameters
+    ----------
+    folder : where entries live; None for `default_folder()`. Created on first store.
+    limit_bytes : total size of entries kept after a store (default 8 GiB). The entry
+        just written is never evicted, so one entry larger than the limit stays alone.
+    """
+
+    def __init__(self, folder: Path | str | None = None, limit_bytes: int = DEFAULT_LIMIT):
+        if not isinstance(limit_bytes, int) or limit_bytes < 0:
+            raise CacheError(f"cache size limit must be a whole number of bytes ≥ 0, got {limit_bytes!r}")
+        self.folder = default_folder() if folder is None else Path(folder).expanduser()
+        self.limit_bytes = limit_bytes
+
+    def path(self, key: str) -> Path:
+        """Where the entry for key lives (whether or not it exists)."""
+        if not isinstance(key, str) or not _KEY.fullmatch(key):
+            raise ValueError(f"cache key must be 64 lowercase hex digits, got {key!r}")
+        return self.folder / (key + SUFFIX)
+
+    def load(self, key: str, patch_count: int) -> CacheLookup:
+        """F and escape for key if a valid entry for patch_count patches exists.
+
+        A corrupt entry (truncated, bad magic, other format version, wrong patch count,
+        checksum mismatch) is removed so the next store can replace it.
+        """
+        path = self.path(key)
+        try:
+            with open(path, "rb", buffering=0) as file:
+                try:
+                    matrix, escape = _read(file, key, patch_count, keep=True)
+                except _Corrupt as problem:
+                    return self._discard(path, file, str(problem))
+        except (FileNotFoundError, NotADirectoryError):
+            return CacheLookup(None, None, "miss")
+        except OSError as error:
+            return CacheLookup(None, None, "miss", f"could not read form-factor cache file {path}: "
+                               f"{error.strerror or error}; the form factors will be recomputed")
+        _touch(path)  # last use, for LRU eviction
+        return CacheLookup(matrix, escape, "hit")
+
+    def store(self, key: str, matrix: np.ndarray, escape: np.ndarray) -> Path:
+        """Write F (n, n) and escape (n,) as float32 under key, atomically; return the path.
+
+        If a valid entry already exists it is kept, not rewritten. Concurrent stores of
+        one key each write their own temporary file; the last rename wins, and both
+        files are complete and identical. Afterwards least-recently-used entries are
+        evicted until the folder is under the limit, except the one just stored.
+
+        Raises
+        ------
+        CacheError
+            If the folder cannot be written (read-only, disk full); no temporary file is left.
+        """
+        path = self.path(key)
+        matrix = np.ascontiguousarray(matrix, DTYPE)
+        escape = np.ascontiguousarray(escape, DTYPE)
+        n = len(escape)
+        if matrix.shape != (n, n) or escape.ndim != 1:
+            raise ValueError(f"form factors must be (n, n) and escape (n,), got {matrix.shape} and {escape.shape}")
+        if self._valid(path, key, n):
+            _touch(path)
+            return path
+        temp = None
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            descriptor, temp = tempfile.mkstemp(prefix=key + ".", suffix=SUFFIX + ".tmp", dir=self.folder)
+            with os.fdopen(descriptor, "wb") as file:
+                _write(file, key, matrix, escape)
+                file.flush()
+                os.fsync(file.fileno())
+            try:
+                os.replace(temp, path)
+            except OSError:
+                # Windows refuses to replace a file another process has open; if that
+                # file is already a valid entry, the store has nothing left to do.
+                if not self._valid(path, key, n):
+                    raise
+                os.unlink(temp)
+            temp = None
+            _sync_folder(self.folder)
+        except OSError as error:
+            raise CacheError(f"cannot write form-factor cache in {self.folder}: {error.strerror or error}; "
+                             f"pass --cache DIR to use another folder, or --no-cache") from None
+        finally:
+            if temp is not None:
+                _remove(Path(temp))
+        self._evict(keep=path)
+        return path
+
+    def info(self) -> dict:
+        """Folder, entry count, total bytes, limit bytes and oldest/newest last use (ISO 8601, UTC)."""
+        entries = self._entries()
+        uses = [mtime for _, _, mtime in entries]
+        return {
+            "folder": str(self.folder),
+            "entries": len(entries),
+            "bytes": sum(size for _, size, _ in entries),
+            "limit_bytes": self.limit_bytes,
+            "oldest_use": _iso(min(uses)) if uses else None,
+            "newest_use": _iso(max(uses)) if uses else None,
+        }
+
+    def clear(self) -> int:
+        """Remove every entry and stale temporary file; return how many entries went.
+
+        Only files named like Goral cache files are touched; temporary files still being
+        written by a store elsewhere are left to it.
+        """
+        removed = sum(_remove(path) for path, _, _ in self._entries())
+        self._remove_stale_temps()
+        return removed
+
+    def _valid(self, path: Path, key: str, patch_count: int) -> bool:
+        try:
+            with open(path, "rb", buffering=0) as file:
+                _read(file, key, patch_count, keep=False)
+            return True
+        except (OSError, _Corrupt):
+            return False
+
+    def _discard(self, path: Path, file, reason: str) -> CacheLookup:
+        # Remove only the file we read: a writer may have renamed a good one into place since.
+        try:
+            same = os.path.samestat(os.fstat(file.fileno()), os.stat(path))
+            if same:
+                os.unlink(path)
+            outcome = "discarded it"
+        except FileNotFoundError:
+            outcome = "discarded it"
+        except OSError as error:
+            outcome = f"could not remove it ({error.strerror or error})"
+        return CacheLookup(None, None, "corrupt", f"form-factor cache file {path} is corrupt ({reason}); "
+                           f"{outcome}, the form factors will be recomputed")
+
+    def _entries(self) -> list[tuple[Path, int, float]]:
+        """(path, size, last use) of each entry file in the folder."""
+        found = []
+        try:
+            with os.scandir(self.folder) as listing:
+                for item in listing:
+                    if _ENTRY.fullmatch(item.name) and item.is_file(follow_symlinks=False):
+                        try:
+                            stat = item.stat(follow_symlinks=False)
+                        except FileNotFoundError:
+                            continue
+                        found.append((Path(item.path), stat.st_size, stat.st_mtime))
+        except (FileNotFoundError, NotADirectoryError):
+            pass
+        return found
+
+    def _evict(self, keep: Path) -> None:
+        entries = self._entries()
+        total = sum(size for _, size, _ in entries)
+        for path, size, _ in sorted(entries, key=lambda entry: (entry[2], entry[0].name)):
+            if total <= self.limit_bytes:
+                break
+            if path != keep:
+                _remove(path)
+                total -= size
+        self._remove_stale_temps()
+
+    def _remove_stale_temps(self) -> None:
+        try:
+            with os.scandir(self.folder) as listing:
+                temps = [Path(item.path) for item in listing if _TEMP.fullmatch(item.name)]
+        except (FileNotFoundError, NotADirectoryError):
+            return
+        now = time.time()
+        for temp in temps:
+            try:
+                if now - temp.stat().st_mtime > STALE_TEMP_SECONDS:
+                    _remove(temp)
+            except OSError:
+                pass
+
+
+def _header(key: str, n: int, checksum: str) -> bytes:
+    fields = {"format": FORMAT_VERSION, "key": key, "patches": n, "dtype": DTYPE.str,
+              "shapes": [[n, n], [n]], "payload_bytes": DTYPE.itemsize * n * (n + 1), "sha256": checksum}
+    text = json.dumps(fields, sort_keys=True).encode()
+    padded = -(-(len(MAGIC) + 4 + len(text)) // _ALIGN) * _ALIGN - len(MAGIC) - 4
+    return MAGIC + padded.to_bytes(4, "little") + text.ljust(padded)
+
+
+def _write(file, key: str, matrix: np.ndarray, escape: np.ndarray) -> None:
+    parts = [memoryview(matrix).cast("B"), memoryview(escape).cast("B")]
+    digest = hashlib.sha256()
+    for part in parts:
+        for lo in range(0, len(part), _CHUNK):
+            digest.update(part[lo:lo + _CHUNK])
+    file.write(_header(key, len(escape), digest.hexdigest()))
+    for part in parts:
+        for lo in range(0, len(part), _CHUNK):
+            file.write(part[lo:lo + _CHUNK])
+
+
+def _read(file, key: str, patch_count: int, keep: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Check and read an entry from an unbuffered file; raise _Corrupt saying what is wrong.
+
+    With keep, the payload is read straight into one (n² + n,) float32 array that F and
+    escape are views of; without, it is only checksummed, through a small buffer.
+    """
+    start = file.read(len(MAGIC) + 4)
+    if len(start) < len(MAGIC) + 4 or start[:len(MAGIC)] != MAGIC:
+        raise _Corrupt("not a Goral form-factor file")
+    length = int.from_bytes(start[len(MAGIC):], "little")
+    if length > _MAX_HEADER:
+        raise _Corrupt(f"header length {length} is implausible")
+    try:
+        header = json.loads(_read_exact(file, bytearray(length)).decode())
+        version, n, checksum = header["format"], header["patches"], header["sha256"]
+    except (ValueError, KeyError, TypeError):
+        raise _Corrupt("unreadable header") from None
+    if not isinstance(n, int) or not isinstance(checksum, str):
+        raise _Corrupt("unreadable header")
+    if version != FORMAT_VERSION:
+        raise _Corrupt(f"format version {version}, expected {FORMAT_VERSION}")
+    if n != patch_count:
+        raise _Corrupt(f"{n} patches, expected {patch_count}")
+    payload = DTYPE.itemsize * n * (n + 1)
+    if (header.get("key") != key or header.get("dtype") != DTYPE.str
+            or header.get("shapes") != [[n, n], [n]] or header.get("payload_bytes") != payload):
+        raise _Corrupt("header does not match the entry")
+    size = os.fstat(file.fileno()).st_size
+    if size != len(start) + length + payload:
+        raise _Corrupt(f"{size} bytes, expected {len(start) + length + payload}")
+    values = np.empty(n * (n + 1), DTYPE) if keep else None
+    target = memoryview(values).cast("B") if keep else memoryview(bytearray(min(payload, _CHUNK)))
+    digest = hashlib.sha256()
+    for lo in range(0, payload, _CHUNK):
+        piece = min(_CHUNK, payload - lo)
+        chunk = target[lo:lo + piece] if keep else target[:piece]
+        digest.update(_read_exact(file, chunk))
+    if digest.hexdigest() != checksum:
+        raise _Corrupt("checksum mismatch")
+    if not keep:
+        return None, None
+    return values[:n * n].reshape(n, n), values[n * n:]
+
+
+def _read_exact(file, buffer):
+    """Fill buffer (bytearray or memoryview) from file, or raise _Corrupt if the file ends."""
+    view = memoryview(buffer)
+    filled = 0
+    while filled < len(view):
+        count = file.readinto(view[filled:])
+        if not count:
+            raise _Corrupt("file is truncated")
+        filled += count
+    return buffer
+
+
+def _touch(path: Path) -> None:
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def _remove(path: Path) -> bool:
+    """Unlink path if it is there; True if this call removed it."""
+    try:
+        os.unlink(path)
+        return True
+    except OSError:
+        return False
+
+
+def _sync_folder(folder: Path) -> None:
+    """Make the rename durable too (POSIX only: Windows cannot open a directory)."""
+    if os.name != "posix":
+        return
+    try:
+        descriptor = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(descriptor)
+    except OSError:
+        pass  # the entry is complete either way; only durability across a crash is lost
+    finally:
+        os.close(descriptor)
+
+
+def _iso(timestamp: float) -> str:
+    return datetime.fromtimestamp(timestamp, timezone.utc).isoformat(timespec="seconds")
