@@ -136,5 +136,6 @@ def test_image_textures_stay_sharp_while_light_is_smooth():
     image = render.render(geometry, np.ones((len(geometry.patches.node_positions), 3)), np.zeros(3),
                           looking_down(resolution_x=8, resolution_y=8), aa=1)
     # v = 1 is the texture's top row: the square's top-left quarter is the texture's, white.
-    assert np.all(image[:3, :3] > 0.99) and np.all(image[:3, 5:] < 0.01)
-    assert np.all(image[5:, 5:] > 0.99) and np.all(image[5:, :3] < 0.01)
+    # (the outermost pixels blend with the far side: the texture repeats, as in Blender)
+    assert np.all(image[1:3, 1:3] > 0.99) and np.all(image[1:3, 5:7] < 0.01)
+    assert np.all(image[5:7, 5:7] > 0.99) and np.all(image[5:7, 1:3] < 0.01)

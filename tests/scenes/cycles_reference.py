@@ -62,11 +62,12 @@ def configure_reference(scene: bpy.types.Scene, samples: int = 64, resolution=No
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
     cycles.device = "CPU"
-    cycles.feature_set = "SUPPORTED"
 
     # Sampling: a fixed number of samples per pixel, the same every run.
     cycles.samples = int(samples)
     cycles.use_adaptive_sampling = False
+    cycles.use_layer_samples = "IGNORE"       # no per-view-layer sample counts
+    cycles.use_sample_subset = False
     cycles.time_limit = 0.0
     cycles.seed = int(seed)
     cycles.use_animated_seed = False
@@ -78,6 +79,7 @@ def configure_reference(scene: bpy.types.Scene, samples: int = 64, resolution=No
     cycles.auto_scrambling_distance = False
     # 0 never skips a light sample (Cycles' default 0.01 roulettes dim lights).
     cycles.light_sampling_threshold = 0.0
+    cycles.direct_light_sampling_type = "MULTIPLE_IMPORTANCE_SAMPLING"
 
     # Each sample lands in its own pixel, with equal weight.
     cycles.pixel_filter_type = "BOX"
@@ -107,6 +109,7 @@ def configure_reference(scene: bpy.types.Scene, samples: int = 64, resolution=No
     scene.view_settings.exposure = 0.0
     scene.view_settings.gamma = 1.0
     scene.view_settings.use_curve_mapping = False
+    scene.view_settings.use_white_balance = False
 
     # Nothing between the render and the file.
     scene.render.use_persistent_data = False
@@ -134,7 +137,7 @@ def _render_layer(scene: bpy.types.Scene, name: str | None) -> bpy.types.ViewLay
     raise ValueError(f"scene {scene.name!r} has no view layer enabled for rendering")
 
 
-def assign_pass_indices(scene: bpy.types.Scene) -> dict[int, str]:
+def assign_pass_indices(scene: bpy.types.Scene, view_layer: str | None = None) -> dict[int, str]:
     """Give every mesh object the scene renders a unique ``pass_index`` 1..N, by name.
 
     Objects are those of the evaluated depsgraph, instances included: a mesh that is
@@ -142,9 +145,7 @@ def assign_pass_indices(scene: bpy.types.Scene) -> dict[int, str]:
     scene) gets an index too. Every other object (instancing empties, curves, ...)
     gets 0. Returns ``{pass_index: object name}``.
     """
-    depsgraph = scene.view_layers[0].depsgraph if len(scene.view_layers) == 1 else None
-    if depsgraph is None:
-        depsgraph = bpy.context.evaluated_depsgraph_get()
+    depsgraph = _render_layer(scene, view_layer).depsgraph
     depsgraph.update()
     meshes, others = set(), set()
     for instance in depsgraph.object_instances:
@@ -230,7 +231,7 @@ def render_passes(scene: bpy.types.Scene, path: str | os.PathLike | None = None,
         target = Path(path).with_suffix(".exr").resolve()
         target.parent.mkdir(parents=True, exist_ok=True)
     try:
-        names = assign_pass_indices(scene)
+        names = assign_pass_indices(scene, layer.name)
         layer.use_pass_combined = True
         layer.use_pass_object_index = True
         settings.media_type = "MULTI_LAYER_IMAGE"       # Blender 5.0: before file_format
