@@ -9,6 +9,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from . import formfactors, lighting, shading, solvers
+from .cache import FormFactorCache, cache_key
+from .errors import CacheError
 from .formfactors import FormFactorSettings
 from .geometry import PatchGeometry
 from .patches import Patches, subdivide
@@ -70,6 +72,8 @@ class Bake:
     node_irradiance : (q, 3) H/π averaged at shading nodes (lighting without albedo)
     corner_radiance, corner_irradiance : (c, 3) the same at the scene's corners, front side
     seconds : per stage; rays : all rays cast
+    cache_status : "hit", "miss" or "off" for the form-factor cache
+    warnings : one-line messages for the user (a discarded cache file, say)
     """
 
     checked: CheckedScene
@@ -87,6 +91,8 @@ class Bake:
     corner_irradiance: np.ndarray
     seconds: dict
     rays: int
+    cache_status: str = "off"
+    warnings: list = field(default_factory=list)
 
 
 def compute_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
@@ -100,10 +106,36 @@ def compute_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
     return formfactors.assemble(blocks, n)
 
 
+def cached_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
+                        cache: FormFactorCache | None, run: JobRunner = run_here,
+                        progress: Progress | None = None, warnings: list | None = None):
+    """F and escape from the cache when it has them, else computed and stored.
+
+    Returns (F, escape, rays, status); a cache that cannot be written costs a warning,
+    not the bake.
+    """
+    warnings = [] if warnings is None else warnings
+    if cache is None:
+        return (*compute_form_factors(geometry, settings, run, progress), "off")
+    key = cache_key(geometry.patches, settings)
+    found = cache.load(key, len(geometry.patches))
+    if found.warning:
+        warnings.append(found.warning)
+    if found.status == "hit":
+        return found.matrix, found.escape, 0, "hit"
+    F, escape, rays = compute_form_factors(geometry, settings, run, progress)
+    try:
+        cache.store(key, F, escape)
+    except CacheError as error:
+        warnings.append(str(error))
+    return F, escape, rays, "miss"
+
+
 def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner = run_here,
-         progress: Progress | None = None) -> Bake:
+         progress: Progress | None = None, cache: FormFactorCache | None = None) -> Bake:
     """Bake diffuse global illumination for a scene given as arrays."""
     seconds = {}
+    warnings: list[str] = []
     clock = time.perf_counter()
     checked = check(scene)
     patches = subdivide(checked, settings.patch_size)
@@ -111,7 +143,8 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     seconds["patches"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    F, escape, rays = compute_form_factors(geometry, settings.form_factors, run, progress)
+    F, escape, rays, cache_status = cached_form_factors(geometry, settings.form_factors, cache, run,
+                                                        progress, warnings)
     if settings.reciprocity:
         F = formfactors.enforce_reciprocity(F, patches.areas)
     seconds["form_factors"] = time.perf_counter() - clock
@@ -132,4 +165,4 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     node_irradiance = shading.node_values(patches, irradiance / np.pi)
     return Bake(checked, patches, geometry, F, escape, direct, emitted, solution, irradiance,
                 node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
-                shading.corner_values(patches, node_irradiance), seconds, rays)
+                shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings)

@@ -4,19 +4,14 @@ F and the escape fractions depend only on the patches' geometry and on
 `FormFactorSettings`, so a re-bake after changing colours, emission or lamps reuses
 them; moving geometry changes the key and recomputes.
 
-File format (one file per key, ``<key>.goralff``, key = 64 hex digits of sha256):
+File format, one file per key, ``<key>.goralff`` (key: 64 hex digits of sha256):
 
-=========  ======================================================================
-offset     content
-=========  ======================================================================
-0          magic ``b"GORALFF\\0"`` (8 bytes)
-8          header length H, uint32 little-endian
-12         H bytes of UTF-8 JSON, space-padded so the payload starts at a multiple
-           of 64 bytes: ``{"format": FORMAT_VERSION, "key": key, "patches": n,
-           "dtype": "<f4", "shapes": [[n, n], [n]], "payload_bytes": 4·n·(n+1),
-           "sha256": hex digest of the payload}``
-12 + H     payload: F, (n, n) float32 little-endian, row-major, then escape, (n,)
-=========  ======================================================================
+- 8 bytes: magic ``b"GORALFF\\0"``
+- 4 bytes: header length H, uint32 little-endian
+- H bytes: UTF-8 JSON, space-padded so the payload starts at a multiple of 64 bytes,
+  ``{"dtype": "<f4", "format": FORMAT_VERSION, "key": key, "patches": n,
+  "payload_bytes": 4·n·(n + 1), "sha256": payload digest, "shapes": [[n, n], [n]]}``
+- payload: F, (n, n) float32 little-endian, row-major, then escape, (n,) float32
 
 A file is written to a temporary name in the same folder (``<key>.<random>.goralff.tmp``),
 fsynced, then renamed over the entry with `os.replace`, so readers see either no entry
@@ -34,6 +29,7 @@ import re
 import sys
 import tempfile
 import time
+from contextlib import suppress
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -96,14 +92,18 @@ def cache_key(patches: Patches, settings: FormFactorSettings) -> str:
         # Little-endian bytes with dtype and shape, so equal arrays give one key anywhere.
         array = np.ascontiguousarray(array, array.dtype.newbyteorder("<"))
         digest.update(f"{name} {array.dtype.str} {array.shape}\n".encode())
-        digest.update(memoryview(array).cast("B"))
+        digest.update(memoryview(array.reshape(-1)).cast("B"))
     fields = dataclasses.asdict(settings)
     digest.update(json.dumps(fields, sort_keys=True).encode())
     return digest.hexdigest()
 
 
 def default_folder() -> Path:
-    """The per-user cache folder: $GORAL_CACHE_DIR, else the platform's user cache."""
+    """The per-user cache folder: $GORAL_CACHE_DIR, else the platform's user cache.
+
+    Linux and BSD: $XDG_CACHE_HOME/goral/form_factors or ~/.cache/goral/form_factors;
+    macOS: ~/Library/Caches/goral/form_factors; Windows: %LOCALAPPDATA%\\goral\\cache\\form_factors.
+    """
     env = os.environ
     if env.get("GORAL_CACHE_DIR"):
         return Path(env["GORAL_CACHE_DIR"]).expanduser()
@@ -149,16 +149,21 @@ class FormFactorCache:
         path = self.path(key)
         try:
             with open(path, "rb", buffering=0) as file:
+                opened = os.fstat(file.fileno())
                 try:
                     matrix, escape = _read(file, key, patch_count, keep=True)
-                except _Corrupt as problem:
-                    return self._discard(path, file, str(problem))
+                    problem = None
+                except _Corrupt as error:
+                    problem = str(error)
         except (FileNotFoundError, NotADirectoryError):
             return CacheLookup(None, None, "miss")
         except OSError as error:
             return CacheLookup(None, None, "miss", f"could not read form-factor cache file {path}: "
                                f"{error.strerror or error}; the form factors will be recomputed")
-        _touch(path)  # last use, for LRU eviction
+        if problem is not None:  # removed only now it is closed: Windows cannot unlink an open file
+            return self._discard(path, opened, problem)
+        with suppress(OSError):
+            os.utime(path)  # last use, for LRU eviction
         return CacheLookup(matrix, escape, "hit")
 
     def store(self, key: str, matrix: np.ndarray, escape: np.ndarray) -> Path:
@@ -177,11 +182,13 @@ class FormFactorCache:
         path = self.path(key)
         matrix = np.ascontiguousarray(matrix, DTYPE)
         escape = np.ascontiguousarray(escape, DTYPE)
-        n = len(escape)
-        if matrix.shape != (n, n) or escape.ndim != 1:
-            raise ValueError(f"form factors must be (n, n) and escape (n,), got {matrix.shape} and {escape.shape}")
+        n = escape.shape[0] if escape.ndim == 1 else -1
+        if matrix.shape != (n, n):
+            raise ValueError(f"form factors must be (n, n) and escape (n,), "
+                             f"got {matrix.shape} and {escape.shape}")
         if self._valid(path, key, n):
-            _touch(path)
+            with suppress(OSError):
+                os.utime(path)
             return path
         temp = None
         try:
@@ -241,15 +248,14 @@ class FormFactorCache:
         except (OSError, _Corrupt):
             return False
 
-    def _discard(self, path: Path, file, reason: str) -> CacheLookup:
-        # Remove only the file we read: a writer may have renamed a good one into place since.
+    def _discard(self, path: Path, read: os.stat_result, reason: str) -> CacheLookup:
+        outcome = "discarded it"
         try:
-            same = os.path.samestat(os.fstat(file.fileno()), os.stat(path))
-            if same:
+            # Remove only the file we read: a writer may have renamed a good one into place since.
+            if os.path.samestat(read, os.stat(path)):
                 os.unlink(path)
-            outcome = "discarded it"
         except FileNotFoundError:
-            outcome = "discarded it"
+            pass
         except OSError as error:
             outcome = f"could not remove it ({error.strerror or error})"
         return CacheLookup(None, None, "corrupt", f"form-factor cache file {path} is corrupt ({reason}); "
@@ -262,11 +268,9 @@ class FormFactorCache:
             with os.scandir(self.folder) as listing:
                 for item in listing:
                     if _ENTRY.fullmatch(item.name) and item.is_file(follow_symlinks=False):
-                        try:
+                        with suppress(FileNotFoundError):  # evicted by another process meanwhile
                             stat = item.stat(follow_symlinks=False)
-                        except FileNotFoundError:
-                            continue
-                        found.append((Path(item.path), stat.st_size, stat.st_mtime))
+                            found.append((Path(item.path), stat.st_size, stat.st_mtime))
         except (FileNotFoundError, NotADirectoryError):
             pass
         return found
@@ -290,11 +294,9 @@ class FormFactorCache:
             return
         now = time.time()
         for temp in temps:
-            try:
+            with suppress(OSError):
                 if now - temp.stat().st_mtime > STALE_TEMP_SECONDS:
-                    _remove(temp)
-            except OSError:
-                pass
+                    os.unlink(temp)
 
 
 def _header(key: str, n: int, checksum: str) -> bytes:
@@ -306,7 +308,7 @@ def _header(key: str, n: int, checksum: str) -> bytes:
 
 
 def _write(file, key: str, matrix: np.ndarray, escape: np.ndarray) -> None:
-    parts = [memoryview(matrix).cast("B"), memoryview(escape).cast("B")]
+    parts = [memoryview(matrix.reshape(-1)).cast("B"), memoryview(escape).cast("B")]
     digest = hashlib.sha256()
     for part in parts:
         for lo in range(0, len(part), _CHUNK):
@@ -373,13 +375,6 @@ def _read_exact(file, buffer):
     return buffer
 
 
-def _touch(path: Path) -> None:
-    try:
-        os.utime(path)
-    except OSError:
-        pass
-
-
 def _remove(path: Path) -> bool:
     """Unlink path if it is there; True if this call removed it."""
     try:
@@ -393,16 +388,12 @@ def _sync_folder(folder: Path) -> None:
     """Make the rename durable too (POSIX only: Windows cannot open a directory)."""
     if os.name != "posix":
         return
-    try:
+    with suppress(OSError):  # the entry is complete either way; only crash durability is lost
         descriptor = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(descriptor)
-    except OSError:
-        pass  # the entry is complete either way; only durability across a crash is lost
-    finally:
-        os.close(descriptor)
+        try:
+            os.fsync(descriptor)
+        finally:
+            os.close(descriptor)
 
 
 def _iso(timestamp: float) -> str:

@@ -214,8 +214,7 @@ def test_concurrent_writers_never_show_a_reader_a_corrupt_entry(tmp_path):
     final = cache.load(key, n)
     assert final.status == "hit" and final.matrix.tobytes() == matrix.tobytes()
     assert not list(folder.glob("*.tmp"))
-    print(statuses)
-    assert sum(statuses.values()) > 0
+    assert statuses["corrupt"] == 0 and sum(statuses.values()) > 0
 
 
 def test_eviction_drops_the_least_recently_used_entry(tmp_path):
