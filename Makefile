@@ -35,7 +35,8 @@ test: venv
 	$(PY) -P -m pytest -q
 
 demo: venv
-	$(PY) -m goral demo --out out
+	$(PY) -m goral bake sample_scenes/cornell_box.blend -o out/cornell_box_baked.blend \
+	  --render out/cornell_box.exr --render out/cornell_box.png --report out/cornell_box_report.json
 
 bench: venv
 	@test -f bench/run.py || { echo "make: bench/run.py does not exist yet; benchmarks land with their issue" >&2; exit 1; }

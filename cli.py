@@ -10,10 +10,12 @@ from dataclasses import dataclass
 from importlib import metadata
 
 from . import __version__
-from .core.errors import GoralError
+from .core.errors import FarmError, GoralError
+from .progress import ProgressPrinter
 
 EXIT_OK = 0
 EXIT_USAGE = 2
+EXIT_FARM = 3
 EXIT_INTERRUPTED = 130
 
 
@@ -69,7 +71,8 @@ def _demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out", help="folder for the images (default: %(default)s)")
     parser.add_argument("--patch-size", type=float, default=0.04,
                         help="largest patch edge in metres (default: %(default)s)")
-    parser.add_argument("--resolution", default="512x512", help="WxH (default: %(default)s)")
+    parser.add_argument("--resolution", type=_resolution, default="512x512",
+                        help="WxH (default: %(default)s)")
     parser.add_argument("--aa", type=int, default=3, help="anti-aliasing samples per pixel edge "
                         "(default: %(default)s)")
     parser.add_argument("--view", default="Standard", help="OpenColorIO view transform of the PNG, "
@@ -82,13 +85,13 @@ def _run_demo(args: argparse.Namespace) -> int:
 
     from .core import bake, images, render, samples
 
-    width, height = _resolution(args.resolution)
+    width, height = args.resolution
     images.check_display(view=args.view)  # a typo fails now, not after the bake
+    progress = ProgressPrinter()
     result = bake.bake(samples.cornell_box(), bake.BakeSettings(patch_size=args.patch_size),
-                       progress=_print_progress)
+                       progress=progress)
     image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky,
-                          samples.cornell_camera(width, height), aa=args.aa,
-                          progress=_print_progress)
+                          samples.cornell_camera(width, height), aa=args.aa, progress=progress)
     out = Path(args.out)
     exr = images.write_exr(out / "cornell_box.exr", image)
     png = images.write_png(out / "cornell_box.png", image, view=args.view)
@@ -105,13 +108,95 @@ def _resolution(text: str) -> tuple[int, int]:
     try:
         width, height = (int(part) for part in text.lower().split("x"))
     except ValueError:
-        raise GoralError(f"resolution must look like 1920x1080, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"resolution must look like 1920x1080, got {text!r}") from None
+    if width < 1 or height < 1:
+        raise argparse.ArgumentTypeError(f"resolution must be at least 1x1, got {text!r}")
     return width, height
 
 
-def _print_progress(stage: str, done: int, total: int) -> None:
-    if done == total or done % max(1, total // 10) == 0:
-        print(f"{stage}: {done}/{total} ({100 * done // total}%)", file=sys.stderr)
+class _Parser(argparse.ArgumentParser):
+    """Usage errors end with one line ``goral: error: …``, like every other error."""
+
+    def error(self, message: str):
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"goral: error: {message}\n")
+
+
+def _bake_arguments(parser: argparse.ArgumentParser) -> None:
+    from pathlib import Path
+
+    parser.add_argument("scene", type=Path, metavar="SCENE.blend", help="the Blender scene to bake")
+    parser.add_argument("-o", "--output", type=Path, metavar="OUT.blend",
+                        help="the baked .blend to write (default: SCENE_baked.blend beside the input; "
+                        "the input is never changed unless this names it)")
+    parser.add_argument("--render", type=Path, action="append", default=[], metavar="PATH",
+                        help="also render the scene camera: .exr writes linear radiance, .png the "
+                        "display image through the scene's view transform; may be repeated")
+    parser.add_argument("--resolution", type=_resolution, metavar="WxH",
+                        help="render size (default: the scene's render settings)")
+    parser.add_argument("--quality", choices=("draft", "medium", "high"), default="medium",
+                        help="sets patch size, form-factor samples, solver tolerance and anti-aliasing; "
+                        "the flags below override it (default: %(default)s)")
+    parser.add_argument("--patch-size", type=float, metavar="METRES",
+                        help="largest patch edge in world metres, after the scene's unit scale "
+                        "(default: from --quality, 1/24 of the scene's diagonal for medium)")
+    parser.add_argument("--aa", type=int, metavar="N",
+                        help="anti-aliasing: N×N samples per pixel (default: from --quality, 2 for medium)")
+    parser.add_argument("--form-factors", choices=("analytic", "hemisphere"), default="analytic",
+                        help="form-factor method (default: %(default)s)")
+    parser.add_argument("--solver", choices=("lu", "jacobi", "gauss_seidel", "progressive"), default="lu",
+                        help="radiosity solver (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of every job (default: %(default)s)")
+    parser.add_argument("--frame", type=int, help="frame to bake (default: the scene's current frame)")
+    cache = parser.add_mutually_exclusive_group()
+    cache.add_argument("--cache", type=Path, metavar="DIR",
+                       help="form-factor cache folder (default: the per-user cache, see 'goral cache --info')")
+    cache.add_argument("--no-cache", action="store_true", help="neither read nor write cached form factors")
+    parser.add_argument("--report", type=Path, metavar="REPORT.json", help="write a JSON report on success")
+    parser.add_argument("--quiet", action="store_true", help="no progress, only warnings and errors")
+
+
+def _run_bake(args: argparse.Namespace) -> int:
+    from .addon.headless import BakeOptions, bake_file
+
+    if args.aa is not None and args.aa < 1:
+        raise GoralError(f"--aa must be at least 1, got {args.aa}")
+    if args.patch_size is not None and not args.patch_size > 0:
+        raise GoralError(f"--patch-size must be a positive number of metres, got {args.patch_size}")
+    options = BakeOptions(input=args.scene, output=args.output, renders=args.render,
+                          resolution=args.resolution, quality=args.quality, patch_size=args.patch_size,
+                          aa=args.aa, form_factors=args.form_factors, solver=args.solver, seed=args.seed,
+                          frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report)
+    progress = ProgressPrinter(quiet=args.quiet)
+    report = bake_file(options, progress=progress, warn=lambda m: print(f"goral: warning: {m}", file=sys.stderr))
+    progress.note(f"baked {report['patches']} patches, {report['rays']} rays; form-factor cache "
+                  f"{report['form_factor_cache']}; solve {report['solver']['method']} residual "
+                  f"{report['solver']['residual']:.1e}")
+    return EXIT_OK
+
+
+def _cache_arguments(parser: argparse.ArgumentParser) -> None:
+    from pathlib import Path
+
+    action = parser.add_mutually_exclusive_group(required=True)
+    action.add_argument("--info", action="store_true", help="show where the cache is and what it holds")
+    action.add_argument("--clear", action="store_true", help="remove every cached form-factor file")
+    parser.add_argument("--cache", type=Path, metavar="DIR", help="the cache folder (default: per-user)")
+
+
+def _run_cache(args: argparse.Namespace) -> int:
+    from .core.cache import FormFactorCache
+
+    cache = FormFactorCache(args.cache)
+    if args.clear:
+        print(f"removed {cache.clear()} cached form-factor files from {cache.folder}")
+        return EXIT_OK
+    info = cache.info()
+    print(f"folder: {info['folder']}")
+    print(f"entries: {info['entries']}")
+    print(f"size: {info['bytes'] / 2**20:.1f} MiB of {info['limit_bytes'] / 2**30:.1f} GiB")
+    print(f"last used: {info['newest_use'] or 'never'}")
+    return EXIT_OK
 
 
 COMMANDS: tuple[Command, ...] = (
@@ -120,6 +205,18 @@ COMMANDS: tuple[Command, ...] = (
         help="print the versions of Goral and of the libraries it runs on",
         add_arguments=_no_arguments,
         run=_run_version,
+    ),
+    Command(
+        name="bake",
+        help="bake a .blend: colour attributes, optional renders and a report",
+        add_arguments=_bake_arguments,
+        run=_run_bake,
+    ),
+    Command(
+        name="cache",
+        help="show or empty the form-factor cache",
+        add_arguments=_cache_arguments,
+        run=_run_cache,
     ),
     Command(
         name="demo",
@@ -131,10 +228,9 @@ COMMANDS: tuple[Command, ...] = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="goral", description="Radiosity baking for Blender scenes, outside Blender."
-    )
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    parser = _Parser(prog="goral", description="Radiosity baking for Blender scenes, outside Blender.")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                                       parser_class=_Parser)
     for command in COMMANDS:
         sub = subparsers.add_parser(command.name, help=command.help, description=command.help)
         command.add_arguments(sub)
@@ -153,6 +249,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK if exit_.code is None else int(exit_.code)
     try:
         return args.run(args)
+    except FarmError as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return EXIT_FARM
     except GoralError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
         return EXIT_USAGE

@@ -26,7 +26,7 @@ def test_bad_resolution_is_a_usage_error(tmp_path):
     done = subprocess.run([sys.executable, "-m", "goral", "demo", "--out", str(tmp_path / "o"),
                            "--resolution", "big"], capture_output=True, text=True)
     assert done.returncode == 2
-    assert done.stderr.strip().splitlines()[-1].startswith("goral: error: resolution must look like")
+    assert done.stderr.strip().splitlines()[-1].startswith("goral: error: argument --resolution: resolution must look like")
     assert not (tmp_path / "o").exists()
 
 

@@ -1,0 +1,217 @@
+"""The evaluated Blender scene to Goral's core arrays: meshes, materials, lights, world."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from ..core import images
+from ..core.errors import SceneError
+from ..core.scene import Scene
+from .lights import export_lights, export_sky
+from .materials import MaterialReader, image_pixels
+
+GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
+
+
+@dataclass
+class ExportedObject:
+    """One baked object (or instance) and where its faces and corners sit in the scene arrays.
+
+    Attributes
+    ----------
+    key : report name, ``OBJECT`` or ``INSTANCER/OBJECT``
+    original : the user's object (write-back target), None for instances
+    faces, corners : ranges into the scene's faces and corners
+    loop_of_corner : (c_obj,) int64, evaluated-mesh loop index of each exported corner
+    evaluated_positions : (v_eval, 3) local vertex positions of the evaluated mesh
+    evaluated_corner_vertex : (c_obj,) evaluated vertex of each exported corner
+    """
+
+    key: str
+    original: bpy.types.Object | None
+    faces: range
+    corners: range
+    loop_of_corner: np.ndarray
+    evaluated_positions: np.ndarray
+    evaluated_corner_vertex: np.ndarray
+    evaluated_polygons: int
+
+
+@dataclass
+class Export:
+    scene: Scene
+    objects: list[ExportedObject]
+    warnings: list[str] = field(default_factory=list)
+
+
+def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Export:
+    """Everything a bake needs from Blender, with every corner mapped back to its loop."""
+    warnings: list[str] = []
+    reader = MaterialReader()
+    parts, objects = [], []
+    texture_index: dict[str, int] = {}
+    textures: list[np.ndarray] = []
+    config = images.find_config()
+    face_offset = corner_offset = surface_offset = 0
+    for instance in depsgraph.object_instances:
+        obj = instance.object
+        if obj.type not in GEOMETRY_TYPES or _hidden(instance):
+            continue
+        original = None if instance.is_instance else obj.original
+        if original is not None and (original.library is not None or original.data.library is not None):
+            raise SceneError(f"object {original.name!r} uses a library-linked mesh, which cannot be "
+                             "written: make it local (Object > Relations > Make Local) or exclude it")
+        mesh = obj.to_mesh()
+        try:
+            part = _mesh_arrays(mesh, np.array(instance.matrix_world, float), obj, reader)
+        finally:
+            obj.to_mesh_clear()
+        if part is None:
+            continue
+        for image in part.pop("images"):
+            if image.name not in texture_index:
+                texture_index[image.name] = len(textures)
+                textures.append(image_pixels(image, config))
+        part["face_texture"] = np.array([texture_index[name] if name else -1 for name in part.pop("texture_names")],
+                                        np.int64)
+        f, c = len(part["rho"]), len(part["corner_vertices"])
+        key = f"{instance.parent.name}/{obj.name}" if instance.is_instance and instance.parent else obj.name
+        objects.append(ExportedObject(key, original, range(face_offset, face_offset + f),
+                                      range(corner_offset, corner_offset + c), part.pop("loop_of_corner"),
+                                      part.pop("local_positions"), part.pop("corner_vertex_local"),
+                                      part.pop("polygon_count")))
+        part["surface"] = part["surface"] + surface_offset
+        part["object_id"] = np.full(f, len(objects) - 1, np.int64)
+        surface_offset = int(part["surface"].max(initial=-1)) + 1
+        face_offset, corner_offset = face_offset + f, corner_offset + c
+        parts.append(part)
+    if not parts:
+        raise SceneError(f"scene {scene.name!r} has no mesh enabled for render: add one, or enable "
+                         "rendering of the hidden ones")
+    warnings += reader.warnings()
+    lamps, emitters = export_lights(depsgraph, warnings)
+    sky = export_sky(scene, warnings)
+    return Export(_join(parts, lamps, emitters, sky, textures), objects, warnings)
+
+
+def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict | None:
+    """Bulk arrays of one evaluated mesh in world space, corners re-wound under mirroring."""
+    v, p, loops = len(mesh.vertices), len(mesh.polygons), len(mesh.loops)
+    if p == 0:
+        return None
+    local = _get(mesh.vertices, "co", v * 3, np.float64).reshape(v, 3)
+    starts = _get(mesh.polygons, "loop_start", p, np.int64)
+    totals = _get(mesh.polygons, "loop_total", p, np.int64)
+    loop_vertex = _get(mesh.loops, "vertex_index", loops, np.int64)
+    loop_of_corner = _polygon_order(starts, totals, mirrored=np.linalg.det(matrix[:3, :3]) < 0)
+    material_index = _get(mesh.polygons, "material_index", p, np.int64)
+    surfaces = [reader.read(slot.material) for slot in obj.material_slots] or [reader.read(None)]
+    material_index = np.clip(material_index, 0, len(surfaces) - 1)
+    uv = np.zeros((loops, 2))
+    names = []
+    for slot in range(len(surfaces)):
+        texture = surfaces[slot].texture
+        names.append(texture.name if texture is not None else "")
+        layer = _uv_layer(mesh, surfaces[slot].uv_map) if texture is not None else None
+        if layer is not None:
+            chosen = np.flatnonzero(np.repeat(material_index == slot, totals))
+            all_uv = _get(layer.uv, "vector", loops * 2, np.float64).reshape(loops, 2)
+            uv[chosen] = all_uv[chosen]
+    world = local @ matrix[:3, :3].T + matrix[:3, 3]
+    return {
+        "vertices": world, "corner_vertices": loop_vertex[loop_of_corner],
+        "face_starts": np.concatenate([[0], np.cumsum(totals)]),
+        "rho": np.array([surfaces[i].rho for i in material_index], float).reshape(p, 3),
+        "emission": np.array([surfaces[i].emission for i in material_index], float).reshape(p, 3),
+        "surface": _smooth_surfaces(mesh, p, loops),
+        "two_sided": np.array([surfaces[i].two_sided for i in material_index], bool).reshape(p),
+        "uv": uv[loop_of_corner],
+        "texture_names": [names[i] for i in material_index],
+        "images": [s.texture for s in surfaces if s.texture is not None],
+        "loop_of_corner": loop_of_corner, "local_positions": local,
+        "corner_vertex_local": loop_vertex[loop_of_corner], "polygon_count": p,
+    }
+
+
+def _polygon_order(starts: np.ndarray, totals: np.ndarray, mirrored: bool) -> np.ndarray:
+    """Loop index of each exported corner; a mirrored object's faces are wound backwards so
+    their normals still point out, as Blender shows them."""
+    face = np.repeat(np.arange(len(starts)), totals)
+    within = np.arange(totals.sum()) - np.repeat(np.cumsum(totals) - totals, totals)
+    if mirrored:
+        within = np.where(within == 0, 0, np.repeat(totals, totals) - within)
+    return starts[face] + within
+
+
+def _smooth_surfaces(mesh, p: int, loops: int) -> np.ndarray:
+    """Surface id per face: smooth faces joined across edges that are not sharp."""
+    smooth = _get(mesh.polygons, "use_smooth", p, bool)
+    edges = len(mesh.edges)
+    sharp = np.zeros(edges, bool)
+    if "sharp_edge" in mesh.attributes:
+        mesh.attributes["sharp_edge"].data.foreach_get("value", sharp)
+    loop_edge = _get(mesh.loops, "edge_index", loops, np.int64)
+    totals = _get(mesh.polygons, "loop_total", p, np.int64)
+    face_of_loop = np.repeat(np.arange(p), totals)
+    keep = smooth[face_of_loop] & ~sharp[loop_edge]
+    order = np.argsort(loop_edge[keep], kind="stable")
+    edge_sorted, face_sorted = loop_edge[keep][order], face_of_loop[keep][order]
+    same = edge_sorted[1:] == edge_sorted[:-1]
+    return _components(p, face_sorted[:-1][same], face_sorted[1:][same])
+
+
+def _components(count: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of a graph given by edge lists, labels 0..k-1 (min-label propagation)."""
+    label = np.arange(count)
+    while True:
+        low = np.minimum(label[a], label[b])
+        before = label.copy()
+        np.minimum.at(label, a, low)
+        np.minimum.at(label, b, low)
+        label = label[label]
+        if np.array_equal(label, before):
+            break
+    return np.unique(label, return_inverse=True)[1].astype(np.int64)
+
+
+def _uv_layer(mesh, name: str):
+    if name and name in mesh.uv_layers:
+        return mesh.uv_layers[name]
+    for layer in mesh.uv_layers:
+        if layer.active_render:
+            return layer
+    return mesh.uv_layers.active
+
+
+def _get(collection, attribute: str, size: int, dtype) -> np.ndarray:
+    values = np.empty(size, dtype)
+    collection.foreach_get(attribute, values)
+    return values
+
+
+def _hidden(instance) -> bool:
+    source = instance.object.original
+    parent = instance.parent.original if instance.is_instance and instance.parent else None
+    return bool(source.hide_render or (parent is not None and parent.hide_render))
+
+
+def _join(parts: list[dict], lamps, emitters, sky, textures) -> Scene:
+    vertex_offsets = np.cumsum([0] + [len(p["vertices"]) for p in parts])[:-1]
+    corner_offsets = np.cumsum([0] + [len(p["corner_vertices"]) for p in parts])[:-1]
+    return Scene(
+        vertices=np.concatenate([p["vertices"] for p in parts]),
+        face_starts=np.concatenate([[0]] + [p["face_starts"][1:] + o for p, o in zip(parts, corner_offsets)]),
+        corner_vertices=np.concatenate([p["corner_vertices"] + o for p, o in zip(parts, vertex_offsets)]),
+        rho=np.concatenate([p["rho"] for p in parts]),
+        emission=np.concatenate([p["emission"] for p in parts]),
+        surface=np.concatenate([p["surface"] for p in parts]),
+        two_sided=np.concatenate([p["two_sided"] for p in parts]),
+        lamps=lamps, area_emitters=emitters, sky=sky,
+        object_id=np.concatenate([p["object_id"] for p in parts]),
+        uv=np.concatenate([p["uv"] for p in parts]),
+        face_texture=np.concatenate([p["face_texture"] for p in parts]),
+        textures=tuple(textures),
+    )

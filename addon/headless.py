@@ -1,0 +1,203 @@
+"""The headless bake: .blend in; colour attributes, images and a report out.
+
+Every output is computed before the first one is written, and each is written to a
+temporary name then moved into place, so a failed bake leaves no user file behind.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from .. import __version__
+from ..core import bake as core_bake
+from ..core import images, render
+from ..core.cache import FormFactorCache
+from ..core.errors import GoralError
+from ..core.formfactors import FormFactorSettings
+from .export import export_scene
+from .lights import export_camera
+from .writeback import write_back
+
+# Quality presets. Patch size is a fraction of the scene's bounding-box diagonal, so a
+# preset suits a room and a tabletop alike; --patch-size gives metres instead.
+QUALITY = {
+    "draft": {"patch_fraction": 1 / 12, "samples": 1, "tolerance": 1e-3, "aa": 1},
+    "medium": {"patch_fraction": 1 / 24, "samples": 2, "tolerance": 1e-4, "aa": 2},
+    "high": {"patch_fraction": 1 / 48, "samples": 3, "tolerance": 1e-6, "aa": 4},
+}
+
+
+class UsageError(GoralError):
+    """The command line asks for something that cannot be done (exit 2)."""
+
+
+@dataclass
+class BakeOptions:
+    """What ``python -m goral bake`` was asked to do (see its --help)."""
+
+    input: Path
+    output: Path | None = None
+    renders: list[Path] = field(default_factory=list)
+    resolution: tuple[int, int] | None = None
+    quality: str = "medium"
+    patch_size: float | None = None
+    aa: int | None = None
+    form_factors: str = "analytic"
+    solver: str = "lu"
+    seed: int = 0
+    frame: int | None = None
+    cache: Path | None = None
+    use_cache: bool = True
+    report: Path | None = None
+
+
+def check_paths(options: BakeOptions) -> Path:
+    """Refuse bad inputs and unwritable outputs before any work; returns the .blend to write."""
+    source = options.input
+    if source.suffix.lower() != ".blend":
+        raise UsageError(f"{source} is not a .blend file: give a Blender scene to bake")
+    if not source.is_file():
+        raise UsageError(f"{source} does not exist: check the path")
+    output = options.output or source.with_name(f"{source.stem}_baked.blend")
+    for path in [output, *options.renders, *([options.report] if options.report else [])]:
+        _check_writable(path)
+    for path in options.renders:
+        if path.suffix.lower() not in {".exr", ".png"}:
+            raise UsageError(f"--render {path}: use a .exr (linear radiance) or .png (display) path")
+    return output
+
+
+def _check_writable(path: Path) -> None:
+    folder = path.parent if str(path.parent) else Path(".")
+    existing = folder
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir() or not os.access(existing, os.W_OK) or (path.exists() and path.is_dir()):
+        raise UsageError(f"cannot write {path}: choose a path in a folder you can write to")
+
+
+def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
+    """Bake one .blend headlessly; returns the report (also written with --report)."""
+    output = check_paths(options)
+    clock = time.perf_counter()
+    bpy.ops.wm.open_mainfile(filepath=str(options.input), load_ui=False)
+    scene = bpy.context.scene
+    if options.frame is not None:
+        scene.frame_set(options.frame)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    exported = export_scene(scene, depsgraph)
+    camera = export_camera(scene, depsgraph, options.resolution) if options.renders else None
+    view = _view_settings(scene)
+    if any(p.suffix.lower() == ".png" for p in options.renders):
+        images.check_display(view["view"], view["look"], view["display"])
+    settings, aa = _settings(options, exported.scene, scene.unit_settings.scale_length)
+    seconds = {"export": time.perf_counter() - clock}
+
+    cache = FormFactorCache(options.cache) if options.use_cache else None
+    result = core_bake.bake(exported.scene, settings, progress=progress, cache=cache)
+    seconds["form_factors"] = result.seconds["form_factors"] if result.cache_status != "hit" else 0.0
+    seconds["solve"] = result.seconds["solve"]
+
+    clock = time.perf_counter()
+    image = None
+    if camera is not None:
+        image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky, camera,
+                              aa=aa, seed=options.seed, progress=progress)
+    seconds["render"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    warnings = exported.warnings + result.warnings
+    write_back(exported.objects, result.corner_radiance, result.corner_irradiance, warnings)
+    seconds["writeback"] = time.perf_counter() - clock
+    for message in warnings:
+        warn(message)
+    report = _report(result, exported, seconds, scene.unit_settings.scale_length)
+    _write_outputs(output, options, image, view, report)
+    return report
+
+
+def _settings(options: BakeOptions, scene, unit_scale: float):
+    preset = QUALITY[options.quality]
+    if options.patch_size is not None:
+        patch_size = options.patch_size / unit_scale   # metres → scene units
+    else:
+        extent = np.ptp(scene.vertices, axis=0)
+        patch_size = float(np.linalg.norm(extent)) * preset["patch_fraction"]
+    ff = FormFactorSettings(method=options.form_factors, samples=preset["samples"], seed=options.seed)
+    settings = core_bake.BakeSettings(patch_size=patch_size, form_factors=ff, solver=options.solver,
+                                      tolerance=preset["tolerance"])
+    return settings, options.aa or preset["aa"]
+
+
+def _view_settings(scene) -> dict:
+    view = scene.view_settings
+    return {"view": view.view_transform, "look": view.look, "exposure": view.exposure,
+            "gamma": view.gamma, "display": scene.display_settings.display_device}
+
+
+def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
+    patches = result.patches
+    front = patches.side > 0
+    owner = result.checked.scene.object_id[patches.face]
+    radiance = result.solution.radiosity / math.pi
+    objects = {}
+    for index, exported_object in enumerate(exported.objects):
+        mine = front & (owner == index)
+        area = float(patches.areas[mine].sum())
+        mean = (patches.areas[mine, None] * radiance[mine]).sum(axis=0) / max(area, 1e-300)
+        objects[exported_object.key] = {"area_m2": area * unit_scale ** 2,
+                                        "mean_radiance": [float(x) for x in mean]}
+    return {
+        "goral_version": __version__,
+        "blender_version": bpy.app.version_string,
+        "patches": len(patches),
+        "rays": int(result.rays),
+        "stages": {k: float(seconds.get(k, 0.0)) for k in ("export", "form_factors", "solve", "render",
+                                                           "writeback")},
+        "solver": {"method": result.solution.method, "iterations": int(result.solution.iterations),
+                   "residual": float(result.solution.residual)},
+        "form_factor_cache": result.cache_status,
+        "skipped_faces": result.checked.skipped_faces,
+        "objects": objects,
+    }
+
+
+def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report: dict) -> None:
+    """Write every output under a temporary name first; move them all into place at the end."""
+    staged: list[tuple[Path, Path]] = []
+    try:
+        for path in options.renders:
+            temporary = _temporary(path)
+            if path.suffix.lower() == ".exr":
+                images.write_exr(temporary, image, half=False)
+            else:
+                images.write_png(temporary, image, **view)
+            staged.append((temporary, path))
+        temporary = _temporary(output)
+        bpy.ops.wm.save_as_mainfile(filepath=str(temporary), copy=True, compress=True)
+        staged.append((temporary, output))
+        if options.report:
+            temporary = _temporary(options.report)
+            temporary.write_text(json.dumps(report, indent=2) + "\n")
+            staged.append((temporary, options.report))
+        for temporary, final in staged:
+            os.replace(temporary, final)
+    finally:
+        for temporary, _ in staged:
+            temporary.unlink(missing_ok=True)
+
+
+def _temporary(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(handle)
+    return Path(name)

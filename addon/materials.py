@@ -1,0 +1,193 @@
+"""Blender materials to diffuse reflectance, emitted radiance and albedo textures."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+GREY = (0.8, 0.8, 0.8)
+BLACK = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class Surface:
+    """What radiosity needs of a material: ρ, emitted radiance, and maybe a texture on ρ."""
+
+    rho: tuple = GREY
+    emission: tuple = BLACK
+    texture: bpy.types.Image | None = None
+    uv_map: str = ""          # "" means the mesh's active render UV map
+    fallback: bool = False    # the node setup was not understood
+    two_sided: bool = True    # Backface Culling on: the back is not a surface (a room's outside)
+
+
+@dataclass
+class MaterialReader:
+    """Reads each material once, remembers what it found, and collects the warnings."""
+
+    cache: dict = field(default_factory=dict)
+    fallbacks: set = field(default_factory=set)
+    missing_images: set = field(default_factory=set)
+
+    def read(self, material: bpy.types.Material | None) -> Surface:
+        if material is None:
+            return Surface()
+        if material.name not in self.cache:
+            surface = _read_material(material)
+            surface.two_sided = not material.use_backface_culling
+            if surface.fallback:
+                self.fallbacks.add(material.name)
+            if surface.texture is not None and not _has_pixels(surface.texture):
+                self.missing_images.add(f"{surface.texture.name} (material {material.name})")
+                surface.texture = None
+            self.cache[material.name] = surface
+        return self.cache[material.name]
+
+    def warnings(self) -> list[str]:
+        found = []
+        if self.fallbacks:
+            found.append("materials with node set-ups Goral does not read, baked with their base "
+                         f"colour (or grey): {', '.join(sorted(self.fallbacks))}")
+        if self.missing_images:
+            found.append("image textures with no pixels (missing file?), baked with the base colour: "
+                         f"{', '.join(sorted(self.missing_images))}")
+        return found
+
+
+def _read_material(material) -> Surface:
+    tree = material.node_tree
+    output = _active_output(tree) if tree is not None else None
+    shader = _linked_node(output.inputs["Surface"]) if output is not None else None
+    if shader is None:
+        return Surface(rho=_viewport_colour(material), fallback=tree is not None and output is None)
+    try:
+        surface = _read_shader(shader)
+    except _Unreadable:
+        surface = None
+    if surface is None:
+        return Surface(rho=_viewport_colour(material), fallback=True)
+    return surface
+
+
+def _read_shader(node) -> Surface | None:
+    """ρ and emission of a shader node; None (or _Unreadable) where Goral cannot tell."""
+    kind = node.bl_idname
+    if kind == "ShaderNodeBsdfPrincipled":
+        rho, texture, uv_map = _colour_input(node.inputs["Base Color"])
+        emission = _scaled(_plain_colour(node.inputs["Emission Color"]),
+                           _plain_value(node.inputs["Emission Strength"]))
+        return Surface(rho, emission, texture, uv_map)
+    if kind == "ShaderNodeBsdfDiffuse":
+        rho, texture, uv_map = _colour_input(node.inputs["Color"])
+        return Surface(rho, BLACK, texture, uv_map)
+    if kind == "ShaderNodeEmission":
+        emission = _scaled(_plain_colour(node.inputs["Color"]), _plain_value(node.inputs["Strength"]))
+        return Surface(BLACK, emission)
+    if kind == "ShaderNodeMixShader":
+        fac = _plain_value(node.inputs[0])
+        first, second = (_linked_node(node.inputs[k]) for k in (1, 2))
+        a = _read_shader(first) if first is not None else Surface(BLACK, BLACK)
+        b = _read_shader(second) if second is not None else Surface(BLACK, BLACK)
+        if a is None or b is None:
+            return None
+        texture = a.texture or b.texture
+        if texture is not None and fac not in (0.0, 1.0):
+            return None  # a texture blended with another shader: not one albedo image
+        return Surface(_mix(a.rho, b.rho, fac), _mix(a.emission, b.emission, fac),
+                       texture if (fac < 1 and a.texture) or (fac > 0 and b.texture) else None,
+                       a.uv_map or b.uv_map)
+    return None
+
+
+def _colour_input(socket) -> tuple[tuple, bpy.types.Image | None, str]:
+    """A colour socket's value, or the image of an Image Texture node plugged into it."""
+    node = _linked_node(socket)
+    if node is None:
+        return tuple(socket.default_value[:3]), None, ""
+    if node.bl_idname == "ShaderNodeTexImage" and node.image is not None:
+        uv_node = _linked_node(node.inputs["Vector"])
+        uv_map = uv_node.uv_map if uv_node is not None and uv_node.bl_idname == "ShaderNodeUVMap" else ""
+        return GREY, node.image, uv_map
+    raise _Unreadable
+
+
+class _Unreadable(Exception):
+    """A socket is driven by nodes Goral does not evaluate."""
+
+
+def _plain_colour(socket) -> tuple:
+    if socket.is_linked:
+        raise _Unreadable
+    return tuple(socket.default_value[:3])
+
+
+def _plain_value(socket) -> float:
+    if socket.is_linked:
+        raise _Unreadable
+    return float(socket.default_value)
+
+
+def _active_output(tree):
+    outputs = [n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial"
+               and n.target in {"ALL", "CYCLES"}]
+    active = [n for n in outputs if n.is_active_output]
+    return (active or outputs or [None])[0]
+
+
+def _linked_node(socket):
+    if not socket.is_linked:
+        return None
+    node = socket.links[0].from_node
+    while node.bl_idname == "NodeReroute":
+        if not node.inputs[0].is_linked:
+            return None
+        node = node.inputs[0].links[0].from_node
+    return node
+
+
+def _viewport_colour(material) -> tuple:
+    return tuple(material.diffuse_color[:3])
+
+
+def _scaled(colour, strength) -> tuple:
+    return tuple(float(c) * strength for c in colour)
+
+
+def _mix(a, b, fac) -> tuple:
+    return tuple((1 - fac) * x + fac * y for x, y in zip(a, b))
+
+
+def _has_pixels(image) -> bool:
+    try:
+        return image.has_data or (image.size[0] > 0 and len(image.pixels) > 0)
+    except RuntimeError:
+        return False
+
+
+def image_pixels(image: bpy.types.Image, config_path: str | None) -> np.ndarray:
+    """An image's pixels as linear Rec.709, (h, w, 3) float32, row 0 at the top.
+
+    Byte images come out of Blender in their own colour space (sRGB, usually); the
+    image's colour space setting is honoured through OpenColorIO.
+    """
+    import OpenImageIO as oiio
+
+    width, height = image.size
+    pixels = np.empty(width * height * 4, np.float32)
+    image.pixels.foreach_get(pixels)
+    rgb = np.ascontiguousarray(pixels.reshape(height, width, 4)[::-1, :, :3])  # Blender: bottom row first
+    space = image.colorspace_settings.name
+    if image.is_float or space in {"Linear Rec.709", "Non-Color", "scene_linear"}:
+        return rgb  # Blender keeps float images in scene linear already
+    if space == "sRGB" or config_path is None:
+        return _srgb_to_linear(rgb)
+    buf = oiio.ImageBuf(oiio.ImageSpec(width, height, 3, oiio.FLOAT))
+    buf.set_pixels(oiio.ROI(), rgb)
+    converted = oiio.ImageBufAlgo.colorconvert(buf, space, "Linear Rec.709", colorconfig=config_path)
+    return converted.get_pixels(oiio.FLOAT).reshape(height, width, 3).astype(np.float32)
+
+
+def _srgb_to_linear(values: np.ndarray) -> np.ndarray:
+    return np.where(values <= 0.04045, values / 12.92, ((values + 0.055) / 1.055) ** 2.4).astype(np.float32)

@@ -1,0 +1,406 @@
+"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box and a still life.
+
+Run with the project's Python (bpy 5.0 as a module)::
+
+    .venv/bin/python sample_scenes/make_scenes.py [--out sample_scenes] [--only NAME ...]
+
+Every scene starts from Blender's factory settings, so the files depend only on this
+script, ``goral.core.samples`` and the Blender version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import pathlib
+import sys
+
+import bpy  # first: bpy puts Blender's own modules (bmesh, mathutils) on the path
+import bmesh
+import numpy as np
+from mathutils import Matrix
+
+from goral.core import samples
+from goral.core.camera import Camera
+
+HERE = pathlib.Path(__file__).resolve().parent
+
+
+# ---------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------
+
+def new_scene() -> bpy.types.Scene:
+    """An empty factory-settings file, metric units at scale 1, rendered by Cycles on the CPU."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.unit_settings.system = "METRIC"
+    scene.unit_settings.scale_length = 1.0
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.render.resolution_percentage = 100
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.look = "None"
+    return scene
+
+
+def link(scene: bpy.types.Scene, obj: bpy.types.Object,
+         collection: bpy.types.Collection | None = None) -> bpy.types.Object:
+    """Put obj in collection (the scene's master collection by default), enabled for render."""
+    (collection or scene.collection).objects.link(obj)
+    obj.hide_render = False
+    return obj
+
+
+def polygon_mesh(name: str, polygons, material: bpy.types.Material | None = None,
+                 smooth: bool = False) -> bpy.types.Mesh:
+    """A mesh from (k, 3) corner arrays, corners with identical coordinates welded into one vertex.
+
+    Corner order is kept, so each face's normal is the one its polygon's winding gives.
+    """
+    corners = np.concatenate([np.asarray(p, float).reshape(-1, 3) for p in polygons])
+    vertices, corner_vertex = np.unique(corners, axis=0, return_inverse=True)
+    corner_vertex = corner_vertex.reshape(-1)
+    starts = np.cumsum([0] + [len(p) for p in polygons])
+    faces = [corner_vertex[a:b].tolist() for a, b in zip(starts[:-1], starts[1:])]
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(vertices.tolist(), [], faces)
+    mesh.validate()
+    return finish_mesh(mesh, material, smooth)
+
+
+def core_polygons(arrays) -> list[np.ndarray]:
+    """The faces of a goral.core Scene as (k, 3) corner arrays, in face order."""
+    corners = arrays.vertices[arrays.corner_vertices]
+    return np.split(corners, arrays.face_starts[1:-1])
+
+
+def bmesh_mesh(name: str, build, material: bpy.types.Material | None = None,
+               smooth: bool = False) -> bpy.types.Mesh:
+    """A mesh made by build(bm), a function that adds geometry to an empty BMesh."""
+    bm = bmesh.new()
+    build(bm)
+    mesh = bpy.data.meshes.new(name)
+    bm.to_mesh(mesh)
+    bm.free()
+    return finish_mesh(mesh, material, smooth)
+
+
+def finish_mesh(mesh: bpy.types.Mesh, material: bpy.types.Material | None,
+                smooth: bool) -> bpy.types.Mesh:
+    """Give mesh its one material slot and smooth or flat shading."""
+    if material is not None:
+        mesh.materials.append(material)
+    if smooth:
+        mesh.shade_smooth()
+    else:
+        mesh.shade_flat()
+    return mesh
+
+
+def mesh_object(scene: bpy.types.Scene, name: str, mesh: bpy.types.Mesh,
+                collection: bpy.types.Collection | None = None) -> bpy.types.Object:
+    return link(scene, bpy.data.objects.new(name, mesh), collection)
+
+
+def principled_material(name: str, base_color, roughness: float = 1.0, specular: float | None = 0.0,
+                        emission_color=(0.0, 0.0, 0.0), emission_strength: float = 0.0
+                        ) -> bpy.types.Material:
+    """A Principled BSDF material; colours are linear RGB written straight to the sockets.
+
+    ``specular`` is the "Specular IOR Level" (0 turns the dielectric highlight off, leaving a
+    Lambertian diffuse lobe); None keeps Blender's default of 0.5.
+    """
+    material = bpy.data.materials.new(name)
+    bsdf = material.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (*base_color, 1.0)
+    bsdf.inputs["Roughness"].default_value = roughness
+    if specular is not None:
+        bsdf.inputs["Specular IOR Level"].default_value = specular
+    bsdf.inputs["Emission Color"].default_value = (*emission_color, 1.0)
+    bsdf.inputs["Emission Strength"].default_value = emission_strength
+    material.diffuse_color = (*base_color, 1.0)   # the viewport's solid-mode colour
+    return material
+
+
+def emissive_material(name: str, base_color, radiance) -> bpy.types.Material:
+    """Principled BSDF emitting ``radiance`` (W/(sr·m²) per band): colour = radiance / max, strength = max."""
+    radiance = np.asarray(radiance, float)
+    strength = float(radiance.max())
+    return principled_material(name, base_color, emission_color=tuple(radiance / strength),
+                               emission_strength=strength)
+
+
+def one_sided(*materials: bpy.types.Material) -> None:
+    """Backface Culling on: Goral then bakes only the front of these faces. Nothing lights
+    the outside of a closed room or the inside of a block, so Cycles renders the same."""
+    for material in materials:
+        material.use_backface_culling = True
+
+
+def set_world(scene: bpy.types.Scene, colour, strength: float) -> bpy.types.World:
+    """A World whose Background node has the given colour and strength (sky radiance = their product)."""
+    world = bpy.data.worlds.new("World")
+    background = world.node_tree.nodes["Background"]
+    background.inputs["Color"].default_value = (*colour, 1.0)
+    background.inputs["Strength"].default_value = strength
+    world.color = colour
+    scene.world = world
+    return world
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(4, 4) camera-to-world matrix at eye whose -Z looks at target, +Y as close to up as possible."""
+    eye, target, up = (np.asarray(v, float) for v in (eye, target, up))
+    back = eye - target
+    back /= np.linalg.norm(back)
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    matrix = np.eye(4)
+    matrix[:3, 0], matrix[:3, 1], matrix[:3, 2], matrix[:3, 3] = right, np.cross(back, right), back, eye
+    return matrix
+
+
+def camera_object(scene: bpy.types.Scene, name: str, camera: Camera) -> bpy.types.Object:
+    """A Blender camera matching a Goral Camera; it becomes the scene camera and sets the resolution."""
+    data = bpy.data.cameras.new(name)
+    if camera.projection == "orthographic":
+        data.type = "ORTHO"
+        data.ortho_scale = camera.ortho_scale
+    else:
+        data.type = "PERSP"
+    data.lens_unit = "MILLIMETERS"
+    data.lens = camera.lens_mm
+    data.sensor_width = camera.sensor_width_mm
+    data.sensor_height = camera.sensor_height_mm
+    data.sensor_fit = camera.sensor_fit
+    data.shift_x, data.shift_y = camera.shift_x, camera.shift_y
+    data.clip_start, data.clip_end = camera.clip_start, camera.clip_end
+    obj = link(scene, bpy.data.objects.new(name, data))
+    obj.matrix_world = Matrix(np.asarray(camera.matrix_world, float).tolist())
+    scene.camera = obj
+    render = scene.render
+    render.resolution_x, render.resolution_y = camera.resolution_x, camera.resolution_y
+    render.pixel_aspect_x, render.pixel_aspect_y = camera.pixel_aspect_x, camera.pixel_aspect_y
+    return obj
+
+
+def light_object(scene: bpy.types.Scene, name: str, kind: str, power_w: float,
+                 matrix: np.ndarray, **settings) -> bpy.types.Object:
+    """A lamp of kind POINT/SPOT/SUN/AREA; it shines along the -Z of ``matrix`` (see look_at)."""
+    data = bpy.data.lights.new(name, kind)
+    data.energy = power_w
+    for key, value in settings.items():
+        setattr(data, key, value)
+    obj = link(scene, bpy.data.objects.new(name, data))
+    obj.matrix_world = Matrix(np.asarray(matrix, float).tolist())
+    return obj
+
+
+def reference_render(scene: bpy.types.Scene, samples_per_pixel: int, bounces: int) -> None:
+    """Cycles settings for a reference image: unclamped, undenoised, enough diffuse bounces."""
+    cycles = scene.cycles
+    cycles.samples = samples_per_pixel
+    cycles.use_denoising = False
+    cycles.max_bounces = bounces
+    cycles.diffuse_bounces = bounces
+    cycles.sample_clamp_direct = 0.0
+    cycles.sample_clamp_indirect = 0.0
+
+
+def checker_image(name: str, size: int, tiles: int, colour_a, colour_b) -> bpy.types.Image:
+    """A size×size two-colour checker (sRGB bytes given as 0..1 floats), packed into the .blend."""
+    cell = (np.arange(size) * tiles // size)
+    odd = (cell[:, None] + cell[None, :]) % 2 == 1
+    pixels = np.where(odd[..., None], np.asarray(colour_a, np.float32), np.asarray(colour_b, np.float32))
+    rgba = np.concatenate([pixels, np.ones((size, size, 1), np.float32)], axis=-1)
+    image = bpy.data.images.new(name, size, size, alpha=False, float_buffer=False)
+    image.colorspace_settings.name = "sRGB"
+    image.pixels.foreach_set(rgba.reshape(-1))
+    image.pack()   # a generated image lives only in memory; packing stores it as a PNG in the file
+    return image
+
+
+def textured_material(name: str, image: bpy.types.Image, roughness: float) -> bpy.types.Material:
+    """A Principled BSDF whose Base Color is an Image Texture read through the active UV map."""
+    material = principled_material(name, (0.8, 0.8, 0.8), roughness=roughness, specular=None)
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    texture = nodes.new("ShaderNodeTexImage")
+    texture.name = texture.label = "Tiles"
+    texture.image = image
+    texture.location = (-400, 300)
+    links.new(texture.outputs["Color"], nodes["Principled BSDF"].inputs["Base Color"])
+    return material
+
+
+def set_uvs(mesh: bpy.types.Mesh, uv) -> None:
+    """A UV map called "UVMap" with one (u, v) per face corner, in corner order."""
+    layer = mesh.uv_layers.new(name="UVMap")
+    layer.data.foreach_set("uv", np.asarray(uv, np.float32).reshape(-1))
+
+
+def sit_on_floor(obj: bpy.types.Object) -> None:
+    """Move obj vertically so its evaluated mesh (modifiers applied) touches z = 0."""
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    co = np.empty(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)
+    world = np.asarray(obj.matrix_world)
+    lowest = (co @ world[:3, :3].T + world[:3, 3])[:, 2].min()
+    evaluated.to_mesh_clear()
+    obj.location.z -= lowest
+
+
+# ---------------------------------------------------------------------------
+# Scenes
+# ---------------------------------------------------------------------------
+
+def cornell_box() -> bpy.types.Scene:
+    """Cornell's measured box with its two blocks and ceiling lamp, from goral.core.samples."""
+    scene = new_scene()
+    scene.name = "Cornell Box"
+    white = principled_material("White", samples.WHITE)
+    wall_materials = {"left": principled_material("Red", samples.RED),
+                      "right": principled_material("Green", samples.GREEN)}
+    light = emissive_material("Light", (0.78, 0.78, 0.78), samples.LIGHT_RADIANCE)
+    names = {"floor": "Floor", "ceiling": "Ceiling", "back": "Back Wall",
+             "left": "Left Wall", "right": "Right Wall", "light": "Ceiling Light"}
+    # Faces as samples.cornell_box() builds and orients them: one per wall, in _CORNELL_MM's
+    # order, then five per block (top and sides, as in _block_faces).
+    arrays = samples.cornell_box()
+    faces = core_polygons(arrays)
+    walls = list(samples._CORNELL_MM)
+    assert len(faces) == len(walls) + 2 * 5, f"unexpected Cornell face count {len(faces)}"
+    assert np.allclose(arrays.emission[walls.index("light")], samples.LIGHT_RADIANCE)
+    for key, face in zip(walls, faces):
+        material = light if key == "light" else wall_materials.get(key, white)
+        mesh_object(scene, names[key], polygon_mesh(names[key], [face], material))
+    blocks = faces[len(walls):]
+    mesh_object(scene, "Short Block", polygon_mesh("Short Block", blocks[:5], white))
+    mesh_object(scene, "Tall Block", polygon_mesh("Tall Block", blocks[5:], white))
+    one_sided(white, light, *wall_materials.values())
+    camera_object(scene, "Camera", samples.cornell_camera(256, 256))
+    set_world(scene, (0.0, 0.0, 0.0), 0.0)
+    reference_render(scene, samples_per_pixel=256, bounces=32)
+    return scene
+
+
+FURNACE_RHO = 0.5
+FURNACE_EMISSION = 1.0
+
+
+def furnace_box() -> bpy.types.Scene:
+    """A closed 1 m cube, normals inwards, that reflects ρ = 0.5 and emits L_e = 1 everywhere.
+
+    Radiance is then L = L_e / (1 − ρ) = 2 at every point and in every direction.
+    """
+    scene = new_scene()
+    scene.name = "Furnace Box"
+    # The same cube as samples.furnace_box(): corners (0, 0, 0)–(1, 1, 1), faces wound inwards.
+    polygons = core_polygons(samples.furnace_box(rho=FURNACE_RHO, emission=FURNACE_EMISSION, size=1.0))
+    grey = (FURNACE_RHO,) * 3
+    material = principled_material("Furnace Grey", grey, emission_color=(1.0, 1.0, 1.0),
+                                   emission_strength=FURNACE_EMISSION)
+    mesh_object(scene, "Furnace", polygon_mesh("Furnace", polygons, material))
+    one_sided(material)
+    camera = Camera(look_at((0.5, 0.5, 0.5), (0.5, 1.0, 0.5)), lens_mm=35.0, sensor_width_mm=36.0,
+                    resolution_x=64, resolution_y=64, clip_start=0.01)
+    camera_object(scene, "Camera", camera)
+    set_world(scene, (0.0, 0.0, 0.0), 0.0)
+    # 0.5^129 of the answer is lost after 128 bounces: nothing, in float32.
+    reference_render(scene, samples_per_pixel=64, bounces=128)
+    scene["goral_expected_radiance"] = FURNACE_EMISSION / (1.0 - FURNACE_RHO)
+    return scene
+
+
+def still_life() -> bpy.types.Scene:
+    """An artist-style set: a textured floor, a subdivided Suzanne, instanced and linked props, lamps."""
+    scene = new_scene()
+    scene.name = "Still Life"
+
+    tiles = checker_image("Checker Tiles", size=256, tiles=8,
+                          colour_a=(0.75, 0.70, 0.62), colour_b=(0.25, 0.22, 0.20))
+    floor_mesh = polygon_mesh("Floor", [[(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0)]],
+                              textured_material("Floor Tiles", tiles, roughness=0.6))
+    set_uvs(floor_mesh, [(0, 0), (2, 0), (2, 2), (0, 2)])   # the texture repeats 2×2: 16 tiles a side
+    mesh_object(scene, "Floor", floor_mesh)
+
+    plaster = principled_material("Plaster", (0.6, 0.62, 0.65), roughness=0.9, specular=None)
+    wall = [(-2, 2, 0), (2, 2, 0), (2, 2, 2.5), (-2, 2, 2.5)]
+    mesh_object(scene, "Back Wall", polygon_mesh("Back Wall", [wall], plaster))
+
+    blue = principled_material("Glazed Blue", (0.05, 0.18, 0.6), roughness=0.35, specular=None)
+    suzanne = mesh_object(scene, "Suzanne", bmesh_mesh(
+        "Suzanne", lambda bm: bmesh.ops.create_monkey(bm), blue, smooth=True))
+    suzanne.scale = (0.5, 0.5, 0.5)
+    suzanne.rotation_euler = (math.radians(-10), 0.0, math.radians(-20))
+    subsurf = suzanne.modifiers.new("Subdivision", "SUBSURF")
+    subsurf.levels = subsurf.render_levels = 2
+    sit_on_floor(suzanne)
+
+    # A prop collection kept out of the scene tree and shown only through two instances.
+    props = bpy.data.collections.new("Props")
+    orange = principled_material("Painted Orange", (0.8, 0.25, 0.04), roughness=0.5, specular=None)
+    crate = mesh_object(scene, "Crate", bmesh_mesh(
+        "Crate", lambda bm: bmesh.ops.create_cube(bm, size=0.3), orange), collection=props)
+    crate.location = (0.0, 0.0, 0.15)
+    for name, location, turn, scale in (("Props A", (-1.0, -0.2, 0.0), 20.0, 1.0),
+                                        ("Props B", (1.1, 0.4, 0.0), -35.0, 1.5)):
+        empty = link(scene, bpy.data.objects.new(name, None))
+        empty.instance_type = "COLLECTION"
+        empty.instance_collection = props
+        empty.location = location
+        empty.rotation_euler = (0.0, 0.0, math.radians(turn))
+        empty.scale = (scale,) * 3
+
+    # Linked duplicates: two objects, one mesh datablock (and so one material slot).
+    stone = principled_material("Stone", (0.45, 0.42, 0.38), roughness=0.8, specular=None)
+    column_mesh = bmesh_mesh("Column", lambda bm: bmesh.ops.create_cone(
+        bm, cap_ends=True, segments=12, radius1=0.15, radius2=0.15, depth=1.4), stone)
+    for name, x, turn in (("Column Left", -1.6, 0.0), ("Column Right", 1.6, 15.0)):
+        column = mesh_object(scene, name, column_mesh)
+        column.location = (x, 1.5, 0.7)
+        column.rotation_euler.z = math.radians(turn)
+
+    light_object(scene, "Area Light", "AREA", 200.0, look_at((1.5, -1.5, 3.2), (0.0, 0.0, 0.4)),
+                 shape="SQUARE", size=1.0)
+    light_object(scene, "Point Light", "POINT", 100.0, look_at((-1.6, -0.8, 1.6), (0.0, 0.0, 0.0)),
+                 shadow_soft_size=0.1)
+    set_world(scene, (0.05, 0.05, 0.05), 1.0)
+
+    camera = Camera(look_at((0.0, -5.0, 1.4), (0.0, 0.0, 0.6)), lens_mm=42.0, sensor_width_mm=36.0,
+                    resolution_x=320, resolution_y=240)
+    camera_object(scene, "Camera", camera)
+    scene.cycles.samples = 128
+    return scene
+
+
+SCENES = {"cornell_box": cornell_box, "furnace_box": furnace_box, "still_life": still_life}
+
+
+def save(path: pathlib.Path) -> None:
+    """Write path zstd-compressed, without keeping the previous file as a .blend1 backup."""
+    bpy.context.preferences.filepaths.save_version = 0
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), compress=True, check_existing=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=pathlib.Path, default=HERE,
+                        help="directory for the .blend files (default: next to this script)")
+    parser.add_argument("--only", nargs="+", choices=sorted(SCENES), metavar="NAME",
+                        help=f"build only these scenes ({', '.join(SCENES)})")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name in args.only or SCENES:
+        SCENES[name]()
+        path = args.out / f"{name}.blend"
+        save(path)
+        print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
