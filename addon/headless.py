@@ -77,12 +77,20 @@ def check_paths(options: BakeOptions) -> Path:
 
 
 def _check_writable(path: Path) -> None:
-    folder = path.parent if str(path.parent) else Path(".")
-    existing = folder
+    """Try it: make and drop a scratch file where the output (or its missing folder) would go.
+
+    Permission bits say little as root or on special file systems; a real attempt does.
+    """
+    existing = path.parent.resolve()
     while not existing.exists():
         existing = existing.parent
-    if not existing.is_dir() or not os.access(existing, os.W_OK) or (path.exists() and path.is_dir()):
-        raise UsageError(f"cannot write {path}: choose a path in a folder you can write to")
+    try:
+        if path.is_dir() or not existing.is_dir():
+            raise OSError
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError:
+        raise UsageError(f"cannot write {path}: choose a path in a folder you can write to") from None
 
 
 def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
@@ -183,6 +191,8 @@ def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report
                 images.write_png(temporary, image, **view)
             staged.append((temporary, path))
         temporary = _temporary(output)
+        temporary.unlink()                                    # Blender backs up a file it overwrites
+        bpy.context.preferences.filepaths.save_version = 0    # and would leave .blend1 copies
         bpy.ops.wm.save_as_mainfile(filepath=str(temporary), copy=True, compress=True)
         staged.append((temporary, output))
         if options.report:

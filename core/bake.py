@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -10,7 +11,7 @@ import numpy as np
 
 from . import formfactors, lighting, shading, solvers
 from .cache import FormFactorCache, cache_key
-from .errors import CacheError
+from .errors import CacheError, SceneError
 from .formfactors import FormFactorSettings
 from .geometry import PatchGeometry
 from .patches import Patches, subdivide
@@ -131,6 +132,22 @@ def cached_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
     return F, escape, rays, "miss"
 
 
+def _check_memory(patch_count: int) -> None:
+    """Refuse a dense F that cannot fit, before spending hours on it.
+
+    F is float32 and the solvers work on a float64 copy: 12 bytes per entry.
+    """
+    needed = 12 * patch_count ** 2
+    try:
+        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    if needed > 0.6 * available:
+        raise SceneError(f"{patch_count} patches need {needed / 2**30:.1f} GiB for the form-factor matrix, "
+                         f"more than this machine's {available / 2**30:.1f} GiB allows: raise --patch-size, "
+                         "use --quality draft, or reduce subdivision levels")
+
+
 def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner = run_here,
          progress: Progress | None = None, cache: FormFactorCache | None = None) -> Bake:
     """Bake diffuse global illumination for a scene given as arrays."""
@@ -139,6 +156,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     clock = time.perf_counter()
     checked = check(scene)
     patches = subdivide(checked, settings.patch_size)
+    _check_memory(len(patches))
     geometry = PatchGeometry(patches)
     seconds["patches"] = time.perf_counter() - clock
 

@@ -337,7 +337,7 @@ def still_life() -> bpy.types.Scene:
     suzanne.scale = (0.5, 0.5, 0.5)
     suzanne.rotation_euler = (math.radians(-10), 0.0, math.radians(-20))
     subsurf = suzanne.modifiers.new("Subdivision", "SUBSURF")
-    subsurf.levels = subsurf.render_levels = 2
+    subsurf.levels, subsurf.render_levels = 1, 2   # Goral bakes the viewport level
     sit_on_floor(suzanne)
 
     # A prop collection kept out of the scene tree and shown only through two instances.

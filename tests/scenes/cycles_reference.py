@@ -54,7 +54,8 @@ def configure_reference(scene: bpy.types.Scene, samples: int = 64, resolution=No
     """Set ``scene`` up for a faithful, deterministic Cycles render of diffuse GI.
 
     ``resolution`` is None (keep the scene's size and percentage), an int (square)
-    or ``(width, height)``; given, the percentage is set to 100. ``bounces`` is both
+    or ``(width, height)``, each at least 4 (Blender's minimum); given, the
+    percentage is set to 100. ``bounces`` is both
     Cycles' total and diffuse bounce limit; glossy bounces default to 0, since the
     reference is of diffuse transport only, and transmission and volume bounces are 0.
     Returns the scene.
@@ -122,6 +123,8 @@ def configure_reference(scene: bpy.types.Scene, samples: int = 64, resolution=No
 
     if resolution is not None:
         width, height = (resolution, resolution) if np.ndim(resolution) == 0 else resolution
+        if min(width, height) < 4:
+            raise ValueError(f"Blender renders at least 4×4 pixels (it would silently clamp {width}×{height})")
         scene.render.resolution_x = int(width)
         scene.render.resolution_y = int(height)
         scene.render.resolution_percentage = 100
@@ -138,29 +141,36 @@ def _render_layer(scene: bpy.types.Scene, name: str | None) -> bpy.types.ViewLay
 
 
 def assign_pass_indices(scene: bpy.types.Scene, view_layer: str | None = None) -> dict[int, str]:
-    """Give every mesh object the scene renders a unique ``pass_index`` 1..N, by name.
+    """Give every mesh object the scene can render a unique ``pass_index`` 1..N, by name.
 
-    Objects are those of the evaluated depsgraph, instances included: a mesh that is
-    only seen through a collection instance (its collection need not be linked to the
-    scene) gets an index too. Every other object (instancing empties, curves, ...)
-    gets 0. Returns ``{pass_index: object name}``.
+    Objects are the scene's own, those its collection instances bring in (the instanced
+    collection need not be linked to the scene), recursively, and those the view
+    layer's evaluated depsgraph instances (geometry nodes, particles), when it has
+    been evaluated. Every other object (instancing empties, curves, ...) gets 0.
+    Returns ``{pass_index: object name}``.
     """
-    depsgraph = _render_layer(scene, view_layer).depsgraph
-    depsgraph.update()
-    meshes, others = set(), set()
-    for instance in depsgraph.object_instances:
-        for evaluated in (instance.object, instance.parent if instance.is_instance else None):
-            if evaluated is None:
-                continue
-            original = evaluated.original
-            if original is None or original.name not in bpy.data.objects:
-                continue                      # geometry made on the fly (geometry nodes)
-            (meshes if original.type == "MESH" else others).add(original.name)
-    for name in others - meshes:
-        bpy.data.objects[name].pass_index = 0
+    found, stack = {}, list(scene.objects)
+    while stack:
+        obj = stack.pop()
+        if obj.name in found:
+            continue
+        found[obj.name] = obj
+        if obj.instance_type == "COLLECTION" and obj.instance_collection is not None:
+            stack.extend(obj.instance_collection.all_objects)
+    depsgraph = _render_layer(scene, view_layer).depsgraph   # None for a never-evaluated layer
+    if depsgraph is not None:
+        depsgraph.update()
+        for instance in depsgraph.object_instances:
+            original = instance.object.original
+            if original is not None and original.name in bpy.data.objects:   # not made on the fly
+                found.setdefault(original.name, bpy.data.objects[original.name])
+    meshes = sorted(name for name, obj in found.items() if obj.type == "MESH")
+    for name, obj in found.items():
+        if obj.type != "MESH":
+            obj.pass_index = 0
     names = {}
-    for index, name in enumerate(sorted(meshes), start=1):
-        bpy.data.objects[name].pass_index = index
+    for index, name in enumerate(meshes, start=1):
+        found[name].pass_index = index
         names[index] = name
     return names
 
@@ -213,8 +223,10 @@ def render_passes(scene: bpy.types.Scene, path: str | os.PathLike | None = None,
     the *instanced* object's ``pass_index`` (the instancing empty's is ignored), so
     all instances of one mesh share one index and cannot be told apart.
 
-    ``path``, if given, is where the EXR is written (and kept); otherwise a
-    temporary file is used and deleted. The render is CPU, in this process.
+    ``view_layer`` names the layer to render (default: the first enabled one); the
+    others are disabled for the render and re-enabled after. ``path``, if given, is
+    where the EXR is written (and kept; ".exr" is added); otherwise a temporary file
+    is used and deleted. The render runs in this process, on the CPU.
     """
     layer = _render_layer(scene, view_layer)
     render, settings = scene.render, scene.render.image_settings
@@ -223,6 +235,7 @@ def render_passes(scene: bpy.types.Scene, path: str | os.PathLike | None = None,
                     ("media_type", "file_format", "color_depth", "color_mode", "exr_codec")}
     saved_pass = layer.use_pass_object_index
     saved_indices = {obj.name: obj.pass_index for obj in bpy.data.objects}
+    saved_use = {other.name: other.use for other in scene.view_layers}
     workdir = None
     if path is None:
         workdir = tempfile.mkdtemp(prefix="goral_cycles_")
@@ -242,7 +255,11 @@ def render_passes(scene: bpy.types.Scene, path: str | os.PathLike | None = None,
         render.filepath = str(target)
         if target.exists():
             target.unlink()
-        bpy.ops.render.render(write_still=True, scene=scene.name, layer=layer.name)
+        # Only this layer renders (render(layer=...) cannot write the multilayer file
+        # of a scene with several layers: "Each part should have a unique name").
+        for other in scene.view_layers:
+            other.use = other == layer
+        bpy.ops.render.render(write_still=True, scene=scene.name)
         if not target.exists():
             raise RuntimeError(f"Cycles wrote no {target} (camera: {scene.camera!r})")
         channels = _read_multilayer(str(target), layer.name)
@@ -252,6 +269,8 @@ def render_passes(scene: bpy.types.Scene, path: str | os.PathLike | None = None,
         for key, value in saved_output.items():
             setattr(render, key, value)
         layer.use_pass_object_index = saved_pass
+        for name, use in saved_use.items():
+            scene.view_layers[name].use = use
         for name, index in saved_indices.items():
             if name in bpy.data.objects:
                 bpy.data.objects[name].pass_index = index

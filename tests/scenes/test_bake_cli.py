@@ -1,0 +1,201 @@
+"""`python -m goral bake` end to end on real .blend files: outputs, physics, errors."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # importlib mode: find the helpers
+import blends  # noqa: E402
+
+
+@pytest.fixture()
+def furnace(tmp_path) -> Path:
+    copy = tmp_path / "furnace_box.blend"
+    shutil.copy(blends.SAMPLES / "furnace_box.blend", copy)
+    return copy
+
+
+@pytest.mark.parametrize("name, flags", [
+    ("cornell_box", ["--quality", "draft"]),
+    ("furnace_box", ["--patch-size", "0.25"]),
+    ("still_life", ["--quality", "draft", "--form-factors", "hemisphere"]),
+])
+def test_every_sample_scene_bakes_end_to_end(tmp_path, name, flags):
+    source = tmp_path / f"{name}.blend"
+    shutil.copy(blends.SAMPLES / f"{name}.blend", source)
+    before = blends.digest(source)
+    done = blends.bake(source, *flags, "--render", tmp_path / "view.exr", "--render", tmp_path / "view.png",
+                       "--resolution", "40x30", "--report", tmp_path / "report.json",
+                       "--cache", tmp_path / "cache")
+    assert done.returncode == 0, done.stderr
+    assert blends.digest(source) == before                     # the input is never changed
+    baked = tmp_path / f"{name}_baked.blend"
+    assert baked.is_file() and (tmp_path / "view.exr").is_file() and (tmp_path / "view.png").is_file()
+    report = blends.report(tmp_path / "report.json")
+    assert set(report) >= {"goral_version", "blender_version", "patches", "rays", "stages", "solver",
+                           "form_factor_cache", "objects"}
+    assert set(report["stages"]) == {"export", "form_factors", "solve", "render", "writeback"}
+    assert report["form_factor_cache"] == "miss" and report["rays"] > 0
+    for values in report["objects"].values():
+        assert values["area_m2"] > 0 and np.all(np.isfinite(values["mean_radiance"]))
+    assert not list(tmp_path.glob(".*"))                      # no temporary files left behind
+
+
+def test_furnace_matches_the_closed_form(tmp_path, furnace):
+    done = blends.bake(furnace, "--patch-size", "0.25", "--report", tmp_path / "r.json", "--no-cache")
+    assert done.returncode == 0, done.stderr
+    expected = 0.5 ** -1 * 1.0                                 # L = L_e / (1 − ρ) = 2
+    mean = blends.report(tmp_path / "r.json")["objects"]["Furnace"]["mean_radiance"]
+    assert mean == pytest.approx([expected] * 3, rel=1e-2)
+    colours = blends.corner_colours(tmp_path / "furnace_box_baked.blend", "Furnace")
+    assert np.allclose(colours, expected, rtol=1e-2)
+    lighting = blends.corner_colours(tmp_path / "furnace_box_baked.blend", "Furnace", "Goral Irradiance")
+    assert np.allclose(lighting * 0.5 + 1.0, expected, rtol=1e-2)  # ρ·H/π + L_e
+
+
+def test_a_lone_emissive_plane_reports_its_strength(tmp_path):
+    scene = blends.empty_scene()
+    blends.plane(scene, "Glow", mat=blends.material("Glow", emission=(0.5, 1.0, 0.25), strength=3.0))
+    blends.world(scene)
+    source = blends.save(tmp_path / "glow.blend")
+    done = blends.bake(source, "--report", tmp_path / "r.json", "--no-cache")
+    assert done.returncode == 0, done.stderr
+    assert blends.report(tmp_path / "r.json")["objects"]["Glow"]["mean_radiance"] == \
+        pytest.approx([1.5, 3.0, 0.75], rel=1e-9)
+
+
+def test_changing_only_colours_reuses_the_form_factors(tmp_path, furnace):
+    cache = tmp_path / "cache"
+    first = blends.bake(furnace, "--patch-size", "0.34", "--report", tmp_path / "a.json", "--cache", cache)
+    assert first.returncode == 0, first.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(furnace), load_ui=False)
+    node = bpy.data.materials["Furnace Grey"].node_tree.nodes["Principled BSDF"]
+    node.inputs["Base Color"].default_value = (0.7, 0.6, 0.5, 1.0)
+    node.inputs["Emission Strength"].default_value = 2.0
+    recoloured = blends.save(tmp_path / "recoloured.blend")
+    second = blends.bake(recoloured, "--patch-size", "0.34", "--report", tmp_path / "b.json", "--cache", cache)
+    assert second.returncode == 0, second.stderr
+    a, b = blends.report(tmp_path / "a.json"), blends.report(tmp_path / "b.json")
+    assert a["form_factor_cache"] == "miss" and b["form_factor_cache"] == "hit"
+    assert b["stages"]["form_factors"] == 0.0 and b["rays"] < a["rays"]
+    expected = 2.0 / (1 - np.array([0.7, 0.6, 0.5]))         # the furnace again, recoloured
+    assert b["objects"]["Furnace"]["mean_radiance"] == pytest.approx(expected, rel=1e-2)
+
+
+def test_a_corrupt_cache_file_is_named_and_recomputed(tmp_path, furnace):
+    cache = tmp_path / "cache"
+    assert blends.bake(furnace, "--patch-size", "0.5", "--cache", cache).returncode == 0
+    entry = next(cache.glob("*.goralff"))
+    entry.write_bytes(entry.read_bytes()[:-100])
+    done = blends.bake(furnace, "--patch-size", "0.5", "--cache", cache, "--report", tmp_path / "r.json")
+    assert done.returncode == 0, done.stderr
+    warnings = [line for line in done.stderr.splitlines() if line.startswith("goral: warning:")]
+    assert len(warnings) == 1 and entry.name in warnings[0]
+    assert blends.report(tmp_path / "r.json")["form_factor_cache"] == "miss"   # recomputed
+
+
+def unlit(tmp_path):
+    scene = blends.empty_scene()
+    blends.plane(scene, "Floor", mat=blends.material("Grey"))
+    blends.world(scene)
+    return blends.save(tmp_path / "unlit.blend")
+
+
+def no_mesh(tmp_path):
+    blends.empty_scene()
+    return blends.save(tmp_path / "empty.blend")
+
+
+def nan_vertices(tmp_path):
+    scene = blends.empty_scene()
+    obj = blends.plane(scene, "Broken", mat=blends.material("Glow", emission=(1, 1, 1), strength=1.0))
+    obj.data.vertices[2].co = (float("nan"), 0.0, 0.0)
+    return blends.save(tmp_path / "nan.blend")
+
+
+def zero_area(tmp_path):
+    scene = blends.empty_scene()
+    blends.mesh_object(scene, "Sliver", [(0, 0, 0), (1, 0, 0), (2, 0, 0)], [(0, 1, 2)],
+                       blends.material("Glow", emission=(1, 1, 1), strength=1.0))
+    return blends.save(tmp_path / "sliver.blend")
+
+
+def no_camera(tmp_path):
+    scene = blends.empty_scene()
+    blends.plane(scene, "Glow", mat=blends.material("Glow", emission=(1, 1, 1), strength=1.0))
+    return blends.save(tmp_path / "nocamera.blend")
+
+
+def linked_mesh(tmp_path):
+    scene = blends.empty_scene()
+    blends.plane(scene, "Shared", mat=blends.material("Glow", emission=(1, 1, 1), strength=1.0))
+    library = blends.save(tmp_path / "library.blend")
+    blends.empty_scene()
+    with bpy.data.libraries.load(str(library), link=True) as (source, target):
+        target.objects = ["Shared"]
+    bpy.context.scene.collection.objects.link(bpy.data.objects["Shared"])
+    return blends.save(tmp_path / "linking.blend")
+
+
+@pytest.mark.parametrize("build, extra, message", [
+    (unlit, [], "goral: error: nothing lights the scene: give a material emission, add a light, or set a "
+                "world colour"),
+    (no_mesh, [], "goral: error: scene 'Scene' has no mesh enabled for render"),
+    (nan_vertices, [], "goral: error: vertices 2..2 have NaN or infinite coordinates"),
+    (zero_area, [], "goral: error: all 1 faces have zero area"),
+    (no_camera, ["--render", "view.png"], "goral: error: scene 'Scene' has no camera to render from"),
+    (linked_mesh, [], "goral: error: object 'Shared' uses a library-linked mesh"),
+])
+def test_bad_scenes_fail_with_one_clear_line_and_write_nothing(tmp_path, build, extra, message):
+    source = build(tmp_path)
+    before = {p.name: blends.digest(p) for p in tmp_path.iterdir() if p.is_file()}
+    done = blends.bake(source, *extra, "--report", "report.json", "--no-cache", cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    assert blends.last_line(done).startswith(message)
+    after = {p.name: blends.digest(p) for p in tmp_path.iterdir() if p.is_file()}
+    assert after == before                                    # input untouched, nothing written
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["missing.blend"], "goral: error: missing.blend does not exist"),
+    (["notes.txt"], "goral: error: notes.txt is not a .blend file"),
+    (["FURNACE", "-o", "/proc/goral/out.blend"], "goral: error: cannot write /proc/goral/out.blend"),
+    (["FURNACE", "--render", "view.tiff"], "goral: error: --render view.tiff: use a .exr"),
+    (["FURNACE", "--resolution", "wide"], "goral: error: argument --resolution"),
+])
+def test_bad_command_lines_exit_2(tmp_path, furnace, arguments, message):
+    (tmp_path / "notes.txt").write_text("not a scene")
+    arguments = [str(furnace) if a == "FURNACE" else a for a in arguments]
+    before = blends.digest(furnace)
+    done = blends.bake(*arguments, cwd=tmp_path)
+    assert done.returncode == 2 and blends.last_line(done).startswith(message), done.stderr
+    assert blends.digest(furnace) == before
+    assert not (tmp_path / "furnace_box_baked.blend").exists()
+
+
+def test_a_missing_image_texture_warns_and_falls_back(tmp_path):
+    scene = blends.empty_scene()
+    picture = bpy.data.images.new("gone", 4, 4)
+    picture.filepath_raw = str(tmp_path / "gone.png")
+    picture.file_format = "PNG"
+    picture.save()
+    mat = blends.material("Tiles")
+    texture = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    texture.image = bpy.data.images.load(str(tmp_path / "gone.png"))
+    mat.node_tree.links.new(texture.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    blends.plane(scene, "Floor", mat=mat)
+    blends.world(scene, (1.0, 1.0, 1.0), 1.0)
+    source = blends.save(tmp_path / "missing_texture.blend")
+    (tmp_path / "gone.png").unlink()                           # the file goes missing
+    done = blends.bake(source, "--report", tmp_path / "r.json", "--no-cache")
+    assert done.returncode == 0, done.stderr
+    assert any("gone" in line and "goral: warning:" in line for line in done.stderr.splitlines())
+    # falls back to grey 0.8 under a white sky: L = ρ·L_sky
+    mean = blends.report(tmp_path / "r.json")["objects"]["Floor"]["mean_radiance"]
+    assert mean == pytest.approx([0.8] * 3, rel=1e-6)
