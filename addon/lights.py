@@ -15,8 +15,7 @@ ROUND_SIDES = 32
 
 def export_lights(depsgraph: bpy.types.Depsgraph, warnings: list[str]) -> tuple[Lamps, AreaEmitters]:
     """Every light enabled for render, in Cycles' units (colour × power × 2^exposure)."""
-    lamps, polygons, radiance = [], [], []
-    narrow = []
+    lamps, polygons, radiance, spreads = [], [], [], []
     for instance in depsgraph.object_instances:
         obj = instance.object
         if obj.type != "LIGHT" or _hidden(instance):
@@ -27,7 +26,8 @@ def export_lights(depsgraph: bpy.types.Depsgraph, warnings: list[str]) -> tuple[
         axis = -matrix[:3, 2] / np.linalg.norm(matrix[:3, 2])
         position = matrix[:3, 3]
         if light.type in {"POINT", "SPOT"}:
-            lamp = {"kind": light.type.lower(), "position": position, "direction": axis, "power": power}
+            lamp = {"kind": light.type.lower(), "position": position, "direction": axis, "power": power,
+                    "radius": light.shadow_soft_size, "soft_falloff": getattr(light, "use_soft_falloff", True)}
             if light.type == "SPOT":
                 lamp.update(spot_size=light.spot_size, spot_blend=light.spot_blend)
             lamps.append(lamp)
@@ -41,13 +41,9 @@ def export_lights(depsgraph: bpy.types.Depsgraph, warnings: list[str]) -> tuple[
             per_area = power / area if getattr(light, "normalize", True) else power
             polygons.append(polygon)
             radiance.append(per_area / np.pi)
-            if light.spread < np.pi - 1e-4:
-                narrow.append(obj.name)
-    if narrow:
-        warnings.append("area lights with a spread below 180° are baked as if it were 180°: "
-                        + ", ".join(sorted(narrow)))
-    emitters = AreaEmitters(np.array(polygons).reshape(-1, ROUND_SIDES, 3), np.array(radiance).reshape(-1, 3)) \
-        if polygons else AreaEmitters.none()
+            spreads.append(light.spread)
+    emitters = AreaEmitters(np.array(polygons).reshape(-1, ROUND_SIDES, 3), np.array(radiance).reshape(-1, 3),
+                            np.array(spreads)) if polygons else AreaEmitters.none()
     return Lamps.make(lamps), emitters
 
 

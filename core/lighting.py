@@ -39,6 +39,8 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
             towards = offset / np.maximum(distance, 1e-300)[:, None]
             cosine = np.einsum("kd,kd->k", normals, towards)
             value = np.maximum(cosine, 0.0) / (4 * np.pi * np.maximum(distance, 1e-300) ** 2)
+            if lamps.soft_falloff[index] and lamps.radius[index] > 0:
+                value *= distance ** 2 / (distance ** 2 + lamps.radius[index] ** 2)
             if kind == "spot":
                 value *= spot_falloff(-towards @ lamps.direction[index],
                                       lamps.spot_size[index], lamps.spot_blend[index])
@@ -79,9 +81,13 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
     total = np.zeros((len(points), 3))
     k = len(points)
     per_axis = max(1, int(round(np.sqrt(shadow_rays))))
-    for polygon, radiance in zip(emitters.polygons, emitters.radiance):
+    for polygon, radiance, spread in zip(emitters.polygons, emitters.radiance, emitters.spreads()):
         area_vector = 0.5 * np.cross(polygon - polygon[0], np.roll(polygon, -1, axis=0) - polygon[0]).sum(0)
         normal = area_vector / np.linalg.norm(area_vector)
+        if spread < np.pi - 1e-6:
+            total += _narrow_area_irradiance(polygon, normal, np.linalg.norm(area_vector), radiance, spread,
+                                             points, normals, rng, geometry)
+            continue
         value = point_to_polygons(points, normals, np.broadcast_to(polygon, (k,) + polygon.shape),
                                   np.broadcast_to(normal, (k, 3)))
         seen = np.flatnonzero(value > 0)
@@ -93,6 +99,40 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
             value[seen] *= 1.0 - blocked.mean(axis=1)
         total += np.pi * value[:, None] * radiance
     return total
+
+
+def spread_factor(cos_emission: np.ndarray, spread: float) -> np.ndarray:
+    """Cycles' soft-box weighting of an area light's radiance by emission angle a:
+    max(tan h − tan a, 0) / (tan h − h) with h = spread / 2 (3/h³ for tiny h), which
+    keeps the light's power while narrowing its beam."""
+    half = spread / 2
+    angle = np.arccos(np.clip(cos_emission, -1.0, 1.0))
+    norm = 3.0 / half ** 3 if half <= 0.05 else 1.0 / (np.tan(half) - half)
+    return np.where(angle < half, np.maximum(np.tan(half) - np.tan(np.minimum(angle, half)), 0.0), 0.0) * norm
+
+
+# Points per emitter that integrate a narrowed area light, per receiving point.
+NARROW_SAMPLES = 8
+
+
+def _narrow_area_irradiance(polygon, normal, area, radiance, spread, points, normals, rng, geometry):
+    """Irradiance from an area light with spread < 180°, integrated over stratified emitter points."""
+    k = len(points)
+    uv = shuffled_strata(k, NARROW_SAMPLES, rng).reshape(-1, 2)
+    sources = _points_on_polygon(polygon, uv).reshape(k, -1, 3)
+    offset = sources - points[:, None]
+    distance = np.linalg.norm(offset, axis=2)
+    towards = offset / np.maximum(distance, 1e-300)[..., None]
+    cos_receiver = np.maximum(np.einsum("ksd,kd->ks", towards, normals), 0.0)
+    cos_emitter = np.maximum(-towards @ normal, 0.0)
+    weight = cos_receiver * cos_emitter * spread_factor(cos_emitter, spread) / np.maximum(distance, 1e-300) ** 2
+    if geometry is not None:
+        lit = weight > 0
+        origins = np.broadcast_to(_lifted(points, normals, geometry)[:, None], sources.shape)
+        blocked = np.zeros(weight.shape, bool)
+        blocked[lit] = geometry.tracer.occluded(origins[lit], sources[lit])
+        weight = np.where(blocked, 0.0, weight)
+    return area * weight.mean(axis=1)[:, None] * radiance
 
 
 def _points_on_polygon(polygon: np.ndarray, uv: np.ndarray) -> np.ndarray:

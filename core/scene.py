@@ -26,6 +26,9 @@ class Lamps:
         for a spot as for a point of equal power), irradiance W/m² for a sun.
     spot_size : (l,) float64, full cone angle in radians (spots only)
     spot_blend : (l,) float64, 0..1 softness of the cone edge (spots only)
+    radius : (l,) float64, metres; with soft falloff (Cycles' default) irradiance is
+        scaled by d² / (d² + r²), without it a sphere light equals a point light
+    soft_falloff : (l,) bool
     """
 
     kind: np.ndarray
@@ -34,6 +37,8 @@ class Lamps:
     power: np.ndarray
     spot_size: np.ndarray
     spot_blend: np.ndarray
+    radius: np.ndarray
+    soft_falloff: np.ndarray
 
     @classmethod
     def none(cls) -> Lamps:
@@ -41,7 +46,8 @@ class Lamps:
 
     @classmethod
     def make(cls, lamps: list[dict]) -> Lamps:
-        """Lamps from dicts with keys kind, position, direction, power, spot_size, spot_blend."""
+        """Lamps from dicts: kind, position, direction, power, spot_size, spot_blend, radius,
+        soft_falloff (missing keys take Cycles' defaults, radius 0)."""
         kind = np.array([lamp["kind"] for lamp in lamps], dtype=object)
         for name in kind:
             if name not in LAMP_KINDS:
@@ -58,7 +64,8 @@ class Lamps:
             raise SceneError("a lamp has a zero direction vector: give it an orientation")
         return cls(kind, column("position", 0.0, (3,)), direction / np.where(length > 0, length, 1),
                    column("power", 0.0, (3,)), column("spot_size", np.pi / 4, ()),
-                   column("spot_blend", 0.15, ()))
+                   column("spot_blend", 0.15, ()), column("radius", 0.0, ()),
+                   np.array([bool(lamp.get("soft_falloff", True)) for lamp in lamps], bool))
 
     def __len__(self) -> int:
         return len(self.kind)
@@ -72,14 +79,20 @@ class AreaEmitters:
     ----------
     polygons : (a, k, 3) float64, corners in order; the right-hand normal is the lit side
     radiance : (a, 3) float64, W/(sr·m²) leaving the lit side (Cycles: P / (π·A) × colour)
+    spread : (a,) float64, radians; below π Cycles narrows the beam like a soft box
+        (see ``lighting.spread_factor``), keeping the power
     """
 
     polygons: np.ndarray
     radiance: np.ndarray
+    spread: np.ndarray | None = None
 
     @classmethod
     def none(cls) -> AreaEmitters:
-        return cls(np.zeros((0, 4, 3)), np.zeros((0, 3)))
+        return cls(np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0))
+
+    def spreads(self) -> np.ndarray:
+        return np.full(len(self.polygons), np.pi) if self.spread is None else np.asarray(self.spread, float)
 
     def __len__(self) -> int:
         return len(self.polygons)

@@ -126,3 +126,26 @@ def test_point_lamp_over_a_large_plane_through_the_bake():
         assert result.direct[patch[0]] == pytest.approx([by_hand] * 3, rel=1e-9)
         # a single plane sees nothing of itself: its radiosity is its reflected direct light
         assert result.solution.radiosity[patch[0]] == pytest.approx(RHO * result.direct[patch[0]])
+
+
+# Measured with Cycles (bpy 5.0.1, same set-up): a 1 m square area light of 100 W at 2 m with
+# spread 90° gives E = 27.800 under its centre; a 100 W point light of radius 0.5 with soft
+# falloff gives ×0.94118 of the radius-0 value.
+CYCLES_SQUARE_SPREAD_90_E = 27.800
+CYCLES_SOFT_FALLOFF_R05 = 0.94118
+
+
+def test_narrow_area_light_matches_cycles():
+    square = np.array([plane(0.5, HEIGHT)])[:, ::-1]
+    emitters = AreaEmitters(square, np.full((1, 3), 100 / np.pi), np.array([np.radians(90)]))
+    expected = RHO * CYCLES_SQUARE_SPREAD_90_E / np.pi
+    assert centre_radiance(area_emitters=emitters) == pytest.approx([expected] * 3, rel=1e-2)
+
+
+def test_soft_falloff_of_a_point_light_with_radius_matches_cycles():
+    soft = Lamps.make([{"kind": "point", "position": (0, 0, HEIGHT), "power": (100,) * 3, "radius": 0.5}])
+    hard = Lamps.make([{"kind": "point", "position": (0, 0, HEIGHT), "power": (100,) * 3, "radius": 0.5,
+                        "soft_falloff": False}])
+    assert centre_radiance(lamps=soft) == pytest.approx([CYCLES_POINT_100W * CYCLES_SOFT_FALLOFF_R05] * 3,
+                                                        rel=2e-3)
+    assert centre_radiance(lamps=hard) == pytest.approx([CYCLES_POINT_100W] * 3, rel=2e-3)
