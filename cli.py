@@ -152,6 +152,9 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     cache.add_argument("--cache", type=Path, metavar="DIR",
                        help="form-factor cache folder (default: the per-user cache, see 'goral cache --info')")
     cache.add_argument("--no-cache", action="store_true", help="neither read nor write cached form factors")
+    parser.add_argument("--bake-copies", action="store_true",
+                        help="instead of colouring the original meshes, write the baked geometry at full "
+                        "detail into a 'Goral Baked' collection and hide the originals from render")
     parser.add_argument("--report", type=Path, metavar="REPORT.json", help="write a JSON report on success")
     parser.add_argument("--quiet", action="store_true", help="no progress, only warnings and errors")
 
@@ -166,7 +169,8 @@ def _run_bake(args: argparse.Namespace) -> int:
     options = BakeOptions(input=args.scene, output=args.output, renders=args.render,
                           resolution=args.resolution, quality=args.quality, patch_size=args.patch_size,
                           aa=args.aa, form_factors=args.form_factors, solver=args.solver, seed=args.seed,
-                          frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report)
+                          frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report,
+                          bake_copies=args.bake_copies)
     progress = ProgressPrinter(quiet=args.quiet)
     report = bake_file(options, progress=progress, warn=lambda m: print(f"goral: warning: {m}", file=sys.stderr))
     progress.note(f"baked {report['patches']} patches, {report['rays']} rays; form-factor cache "

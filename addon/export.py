@@ -28,6 +28,9 @@ class ExportedObject:
     loop_of_corner : (c_obj,) int64, evaluated-mesh loop index of each exported corner
     evaluated_positions : (v_eval, 3) local vertex positions of the evaluated mesh
     evaluated_corner_vertex : (c_obj,) evaluated vertex of each exported corner
+    evaluated_polygons : polygon count of the evaluated mesh
+    source : the object to hide when baked copies replace it (the instancer for instances)
+    materials : the object's materials by slot; material_index : (f_obj,) slot of each face
     """
 
     key: str
@@ -38,6 +41,9 @@ class ExportedObject:
     evaluated_positions: np.ndarray
     evaluated_corner_vertex: np.ndarray
     evaluated_polygons: int
+    source: bpy.types.Object | None = None
+    materials: list = field(default_factory=list)
+    material_index: np.ndarray | None = None
 
 
 @dataclass
@@ -82,7 +88,11 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
         objects.append(ExportedObject(key, original, range(face_offset, face_offset + f),
                                       range(corner_offset, corner_offset + c), part.pop("loop_of_corner"),
                                       part.pop("local_positions"), part.pop("corner_vertex_local"),
-                                      part.pop("polygon_count")))
+                                      part.pop("polygon_count"),
+                                      instance.parent.original if instance.is_instance else obj.original,
+                                      [slot.material.original if slot.material else None
+                                       for slot in obj.material_slots],
+                                      part.pop("material_index")))
         part["surface"] = part["surface"] + surface_offset
         part["object_id"] = np.full(f, len(objects) - 1, np.int64)
         surface_offset = int(part["surface"].max(initial=-1)) + 1
@@ -133,6 +143,7 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
         "images": [s.texture for s in surfaces if s.texture is not None],
         "loop_of_corner": loop_of_corner, "local_positions": local,
         "corner_vertex_local": loop_vertex[loop_of_corner], "polygon_count": p,
+        "material_index": material_index,
     }
 
 

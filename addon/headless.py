@@ -25,7 +25,7 @@ from ..core.errors import GoralError
 from ..core.formfactors import FormFactorSettings
 from .export import export_scene
 from .lights import export_camera
-from .writeback import write_back
+from .writeback import write_back, write_copies
 
 # Quality presets. Patch size is a fraction of the scene's bounding-box diagonal, so a
 # preset suits a room and a tabletop alike; --patch-size gives metres instead.
@@ -58,6 +58,7 @@ class BakeOptions:
     cache: Path | None = None
     use_cache: bool = True
     report: Path | None = None
+    bake_copies: bool = False
 
 
 def check_paths(options: BakeOptions) -> Path:
@@ -124,7 +125,10 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
 
     clock = time.perf_counter()
     warnings = exported.warnings + result.warnings
-    write_back(exported.objects, result.corner_radiance, result.corner_irradiance, warnings)
+    if options.bake_copies:
+        write_copies(exported.objects, result.patches, result.node_radiance, result.node_irradiance)
+    else:
+        write_back(exported.objects, result.corner_radiance, result.corner_irradiance, warnings)
     seconds["writeback"] = time.perf_counter() - clock
     for message in warnings:
         warn(message)

@@ -91,3 +91,67 @@ def _make_single_user(baked: list[ExportedObject], warnings: list[str]) -> None:
     if copied:
         warnings.append("objects shared a mesh but are lit differently; each now has its own copy: "
                         + ", ".join(sorted(copied)))
+
+
+COPIES = "Goral Baked"
+
+
+def write_copies(objects: list[ExportedObject], patches, node_radiance: np.ndarray,
+                 node_irradiance: np.ndarray) -> int:
+    """``--bake-copies``: the baked geometry at full detail in a ``Goral Baked`` collection.
+
+    One object per baked object or instance, one face per front patch and one vertex per
+    patch corner (shared within a surface), coloured by node; the originals and their
+    instancers are hidden from render so the copies replace them.
+    """
+    scene = bpy.context.scene
+    collection = bpy.data.collections.get(COPIES) or bpy.data.collections.new(COPIES)
+    if collection.name not in scene.collection.children:
+        scene.collection.children.link(collection)
+    owner = patches_owner(patches, objects)
+    for index, exported in enumerate(objects):
+        mine = np.flatnonzero((patches.side > 0) & (owner == index))
+        if len(mine) == 0:
+            continue
+        mesh = _patch_mesh(f"{exported.key} (Goral)", patches, mine, node_radiance, node_irradiance)
+        for material in exported.materials:
+            mesh.materials.append(material)
+        if exported.materials:
+            slots = exported.material_index[patches.face[mine] - exported.faces.start]
+            mesh.polygons.foreach_set("material_index", slots.astype(np.int32))
+        copy = bpy.data.objects.new(mesh.name, mesh)
+        collection.objects.link(copy)
+        if exported.source is not None:
+            exported.source.hide_render = True
+    return len(objects)
+
+
+def patches_owner(patches, objects: list[ExportedObject]) -> np.ndarray:
+    """Index into ``objects`` of the object each patch's face belongs to, (p,)."""
+    starts = np.array([o.faces.start for o in objects])
+    return np.searchsorted(starts, patches.face, side="right") - 1
+
+
+def _patch_mesh(name: str, patches, chosen: np.ndarray, node_radiance, node_irradiance):
+    nodes = patches.nodes[chosen]
+    sizes = np.where(patches.is_triangle[chosen], 3, 4)
+    corner_nodes = np.concatenate([row[:size] for row, size in zip(nodes, sizes)])
+    used, local = np.unique(corner_nodes, return_inverse=True)
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(used))
+    mesh.vertices.foreach_set("co", patches.node_positions[used].astype(np.float32).ravel())
+    mesh.loops.add(len(local))
+    mesh.loops.foreach_set("vertex_index", local.astype(np.int32))
+    mesh.polygons.add(len(chosen))
+    mesh.polygons.foreach_set("loop_start", (np.cumsum(sizes) - sizes).astype(np.int32))
+    mesh.polygons.foreach_set("loop_total", sizes.astype(np.int32))
+    mesh.update(calc_edges=True)
+    mesh.validate()
+    layer = mesh.uv_layers.new(name="UVMap")     # textures keep working on the copies
+    uv = np.concatenate([row[:size] for row, size in zip(patches.uv[chosen], sizes)])
+    layer.uv.foreach_set("vector", uv.astype(np.float32).ravel())
+    for attribute, values in ((RADIANCE, node_radiance), (IRRADIANCE, node_irradiance)):
+        _store(mesh, attribute, values[corner_nodes])
+    mesh.color_attributes.active_color = mesh.color_attributes[RADIANCE]
+    mesh.color_attributes.render_color_index = mesh.color_attributes.find(RADIANCE)
+    return mesh

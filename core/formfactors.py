@@ -177,8 +177,9 @@ def _analytic(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorSet
             targets = patches.sample_points(col[seen], _stratified_pairs(shape, rng).reshape(-1, 2)[seen])
             # Lift both ends off their surfaces: a grazing segment between neighbours
             # would otherwise clip the float32 triangles it starts or ends on.
-            lift = tracer.epsilon
-            blocked = tracer.occluded(pts[seen] + lift * nrm[seen], targets + lift * patches.normals[col[seen]])
+            row = np.broadcast_to(rows[:, None, None], shape).reshape(-1)[seen]
+            blocked = tracer.occluded(pts[seen] + geometry.lift(row)[:, None] * nrm[seen],
+                                      targets + geometry.lift(col[seen])[:, None] * patches.normals[col[seen]])
             value[seen[blocked]] = 0.0
         matrix[:, cols] = value.reshape(shape).mean(axis=2)
     matrix[np.arange(r), rows] = 0.0  # a flat patch does not see itself
@@ -209,7 +210,7 @@ def _hemisphere_rays(geometry, rows, per_axis, rng):
     towards = shuffled_strata(len(rows), per_axis, rng).reshape(-1, 2)
     patch = np.repeat(rows, count)
     normals = patches.normals[patch]
-    origins = patches.sample_points(patch, where) + geometry.tracer.epsilon * normals
+    origins = patches.sample_points(patch, where) + geometry.lift(patch)[:, None] * normals
     return origins, cosine_directions(normals, towards)
 
 

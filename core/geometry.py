@@ -19,11 +19,20 @@ class PatchGeometry:
         self.patches = patches
         self._tracer: Tracer | None = None
         self.triangles, self.triangle_patch, self.triangle_slots = patches.front_triangles()
+        # A warped quad (a subdivided curve) bulges off the two triangles Embree sees:
+        # by ((c1 + c3) − (c0 + c2)) / 4 at its centre, along the normal.
+        c = patches.corners
+        bulge = np.einsum("pd,pd->p", (c[:, 1] + c[:, 3] - c[:, 0] - c[:, 2]) / 4, patches.normals)
+        self.warp = np.where(patches.is_triangle, 0.0, np.abs(bulge))
 
     def __getstate__(self):
         state = self.__dict__.copy()
         state["_tracer"] = None
         return state
+
+    def lift(self, patch: np.ndarray) -> np.ndarray:
+        """How far off patch ``patch`` a ray must start to clear its own triangles, (k,)."""
+        return self.tracer.epsilon + 2.0 * self.warp[patch]
 
     @property
     def tracer(self) -> Tracer:

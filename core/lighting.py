@@ -11,20 +11,21 @@ from .scene import AreaEmitters, Lamps
 
 
 def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
-                    geometry: PatchGeometry | None = None) -> np.ndarray:
+                    geometry: PatchGeometry | None = None, lift: np.ndarray | None = None) -> np.ndarray:
     """Irradiance from point, spot and sun lamps at points, with hard shadows.
 
     Parameters
     ----------
     points, normals : (k, 3) float64 (unit normals)
     geometry : if given, its tracer casts shadow rays
+    lift : (k,) how far off the surface shadow rays start (the tracer's epsilon if None)
 
     Returns
     -------
     (k, 3) float64, W/m² per band
     """
     total = np.zeros((len(points), 3))
-    origins = _lifted(points, normals, geometry)
+    origins = _lifted(points, normals, geometry, lift)
     for index in range(len(lamps)):
         kind = lamps.kind[index]
         if kind == "sun":
@@ -52,9 +53,12 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
     return total
 
 
-def _lifted(points, normals, geometry):
+def _lifted(points, normals, geometry, lift=None):
     """Shadow-ray origins just off the surface; the light itself is measured on it."""
-    return points if geometry is None else points + geometry.tracer.epsilon * normals
+    if geometry is None:
+        return points
+    lift = geometry.tracer.epsilon if lift is None else np.asarray(lift)[:, None]
+    return points + lift * normals
 
 
 def spot_falloff(cos_axis: np.ndarray, size: float, blend: float) -> np.ndarray:
@@ -72,7 +76,7 @@ def spot_falloff(cos_axis: np.ndarray, size: float, blend: float) -> np.ndarray:
 
 def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndarray,
                     rng: np.random.Generator, geometry: PatchGeometry | None = None,
-                    shadow_rays: int = 4) -> np.ndarray:
+                    shadow_rays: int = 4, lift: np.ndarray | None = None) -> np.ndarray:
     """Irradiance π·L·F(point → emitter) from one-sided area emitters, times visibility.
 
     Visibility is the share of ``shadow_rays`` rays to stratified points of the
@@ -86,7 +90,7 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
         normal = area_vector / np.linalg.norm(area_vector)
         if spread < np.pi - 1e-6:
             total += _narrow_area_irradiance(polygon, normal, np.linalg.norm(area_vector), radiance, spread,
-                                             points, normals, rng, geometry)
+                                             points, normals, rng, geometry, lift)
             continue
         value = point_to_polygons(points, normals, np.broadcast_to(polygon, (k,) + polygon.shape),
                                   np.broadcast_to(normal, (k, 3)))
@@ -94,7 +98,8 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
         if geometry is not None and len(seen):
             uv = shuffled_strata(len(seen), per_axis, rng).reshape(-1, 2)
             targets = _points_on_polygon(polygon, uv)
-            sources = np.repeat(_lifted(points[seen], normals[seen], geometry), per_axis * per_axis, axis=0)
+            origins = _lifted(points, normals, geometry, lift)[seen]
+            sources = np.repeat(origins, per_axis * per_axis, axis=0)
             blocked = geometry.tracer.occluded(sources, targets).reshape(len(seen), -1)
             value[seen] *= 1.0 - blocked.mean(axis=1)
         total += np.pi * value[:, None] * radiance
@@ -115,7 +120,7 @@ def spread_factor(cos_emission: np.ndarray, spread: float) -> np.ndarray:
 NARROW_SAMPLES = 8
 
 
-def _narrow_area_irradiance(polygon, normal, area, radiance, spread, points, normals, rng, geometry):
+def _narrow_area_irradiance(polygon, normal, area, radiance, spread, points, normals, rng, geometry, lift):
     """Irradiance from an area light with spread < 180°, integrated over stratified emitter points."""
     k = len(points)
     uv = shuffled_strata(k, NARROW_SAMPLES, rng).reshape(-1, 2)
@@ -128,7 +133,7 @@ def _narrow_area_irradiance(polygon, normal, area, radiance, spread, points, nor
     weight = cos_receiver * cos_emitter * spread_factor(cos_emitter, spread) / np.maximum(distance, 1e-300) ** 2
     if geometry is not None:
         lit = weight > 0
-        origins = np.broadcast_to(_lifted(points, normals, geometry)[:, None], sources.shape)
+        origins = np.broadcast_to(_lifted(points, normals, geometry, lift)[:, None], sources.shape)
         blocked = np.zeros(weight.shape, bool)
         blocked[lit] = geometry.tracer.occluded(origins[lit], sources[lit])
         weight = np.where(blocked, 0.0, weight)
@@ -162,8 +167,9 @@ def direct_irradiance(geometry: PatchGeometry, lamps: Lamps, emitters: AreaEmitt
     normals = np.repeat(geometry.patches.normals[rows], s, axis=0)
     flat = points.reshape(-1, 3)
     total = np.zeros((r * s, 3))
+    lift = geometry.lift(np.repeat(rows, s))
     if len(lamps):
-        total += lamp_irradiance(lamps, flat, normals, geometry)
+        total += lamp_irradiance(lamps, flat, normals, geometry, lift)
     if len(emitters):
-        total += area_irradiance(emitters, flat, normals, job_rng(seed, start, stop, 1), geometry)
+        total += area_irradiance(emitters, flat, normals, job_rng(seed, start, stop, 1), geometry, lift=lift)
     return total.reshape(r, s, 3).mean(axis=1) + np.pi * np.asarray(sky)[None, :] * escape[rows, None]

@@ -199,3 +199,39 @@ def test_a_missing_image_texture_warns_and_falls_back(tmp_path):
     # falls back to grey 0.8 under a white sky: L = ρ·L_sky
     mean = blends.report(tmp_path / "r.json")["objects"]["Floor"]["mean_radiance"]
     assert mean == pytest.approx([0.8] * 3, rel=1e-6)
+
+
+def convex_subdivided_cube(tmp_path):
+    scene = blends.empty_scene()
+    cube = blends.mesh_object(scene, "Pebble",
+                              [(x, y, z) for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)],
+                              [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
+                               (1, 5, 7, 3)], blends.material("Clay", base=(0.6, 0.5, 0.4)))
+    cube.modifiers.new("Subdivision", "SUBSURF").levels = 2
+    blends.world(scene, (1.0, 1.0, 1.0), 1.0)
+    return blends.save(tmp_path / "pebble.blend")
+
+
+def test_modifiers_that_change_topology_map_back_to_the_original_corners(tmp_path):
+    # A convex shape under a white sky sees only sky from outside: L = ρ · L_sky everywhere,
+    # whatever the subdivision makes of it.
+    source = convex_subdivided_cube(tmp_path)
+    done = blends.bake(source, "--patch-size", "0.3", "--no-cache")
+    assert done.returncode == 0, done.stderr
+    colours = blends.corner_colours(tmp_path / "pebble_baked.blend", "Pebble")
+    assert colours.shape == (24, 3)                             # the original cube's 24 corners
+    assert np.allclose(colours, [0.6, 0.5, 0.4], rtol=1e-3)
+    assert len(bpy.data.objects["Pebble"].modifiers) == 1       # the modifier stack is kept
+
+
+def test_bake_copies_write_full_detail_and_hide_the_originals(tmp_path):
+    source = convex_subdivided_cube(tmp_path)
+    done = blends.bake(source, "--patch-size", "0.3", "--no-cache", "--bake-copies")
+    assert done.returncode == 0, done.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "pebble_baked.blend"), load_ui=False)
+    copies = bpy.data.collections["Goral Baked"].objects
+    assert [o.name for o in copies] == ["Pebble (Goral)"]
+    assert bpy.data.objects["Pebble"].hide_render and not copies[0].hide_render
+    assert len(copies[0].data.polygons) == 96                   # 6 × 4² faces of level 2
+    colours = blends.corner_colours(tmp_path / "pebble_baked.blend", "Pebble (Goral)")
+    assert np.allclose(colours, [0.6, 0.5, 0.4], rtol=1e-3)
