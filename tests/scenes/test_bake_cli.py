@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -235,3 +236,55 @@ def test_bake_copies_write_full_detail_and_hide_the_originals(tmp_path):
     assert len(copies[0].data.polygons) == 96                   # 6 × 4² faces of level 2
     colours = blends.corner_colours(tmp_path / "pebble_baked.blend", "Pebble (Goral)")
     assert np.allclose(colours, [0.6, 0.5, 0.4], rtol=1e-3)
+
+
+def lamp_over(tmp_path, name: str, scale) -> Path:
+    """A plane lit by a point lamp; the plane's object may be mirrored by its scale."""
+    scene = blends.empty_scene()
+    floor = blends.plane(scene, "Floor", size=2.0, mat=blends.material("Grey", base=(0.5, 0.5, 0.5)))
+    floor.scale = scale
+    lamp = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", "POINT"))
+    lamp.data.energy, lamp.data.shadow_soft_size = 100.0, 0.0
+    lamp.location = (0.0, 0.0, 2.0)
+    scene.collection.objects.link(lamp)
+    blends.world(scene)
+    return blends.save(tmp_path / name)
+
+
+def test_mirrored_objects_keep_their_normals(tmp_path):
+    # Scale (-1, 1, 1) mirrors the plane; Blender still shows its face up, lit by the lamp.
+    plain = lamp_over(tmp_path, "plain.blend", (1, 1, 1))
+    mirrored = lamp_over(tmp_path, "mirrored.blend", (-1, 1, 1))
+    for source in (plain, mirrored):
+        done = blends.bake(source, "--patch-size", "0.25", "--no-cache", "--report", source.with_suffix(".json"))
+        assert done.returncode == 0, done.stderr
+    a = blends.report(plain.with_suffix(".json"))["objects"]["Floor"]["mean_radiance"]
+    b = blends.report(mirrored.with_suffix(".json"))["objects"]["Floor"]["mean_radiance"]
+    assert a[0] > 0.01 and b == pytest.approx(a, rel=1e-6)
+
+
+def test_text_objects_bake_through_their_evaluated_mesh(tmp_path):
+    scene = blends.empty_scene()
+    text = bpy.data.objects.new("Title", bpy.data.curves.new("Title", "FONT"))
+    text.data.body = "Goral"
+    text.data.materials.append(blends.material("Ink", base=(0.2, 0.4, 0.6)))
+    scene.collection.objects.link(text)
+    blends.world(scene, (1.0, 1.0, 1.0), 1.0)
+    source = blends.save(tmp_path / "title.blend")
+    done = blends.bake(source, "--quality", "draft", "--no-cache", "--report", tmp_path / "r.json")
+    assert done.returncode == 0, done.stderr
+    # flat letters under a white sky, seen from both sides: L = ρ everywhere
+    mean = blends.report(tmp_path / "r.json")["objects"]["Title"]["mean_radiance"]
+    assert mean == pytest.approx([0.2, 0.4, 0.6], rel=1e-3)
+
+
+def test_cache_command_shows_and_clears(tmp_path, furnace):
+    cache = tmp_path / "cache"
+    assert blends.bake(furnace, "--patch-size", "0.5", "--cache", cache).returncode == 0
+    run = lambda *a: subprocess.run([sys.executable, "-m", "goral", "cache", *a, "--cache", str(cache)],
+                                    capture_output=True, text=True)
+    info = run("--info")
+    assert info.returncode == 0 and "entries: 1" in info.stdout and str(cache) in info.stdout
+    cleared = run("--clear")
+    assert cleared.returncode == 0 and "removed 1" in cleared.stdout
+    assert "entries: 0" in run("--info").stdout
