@@ -10,7 +10,7 @@ import numpy as np
 from ..core import images
 from ..core.errors import SceneError
 from ..core.scene import Scene
-from .lights import export_lights, export_sky
+from .lights import export_lights, export_sky, hidden_from_render
 from .materials import MaterialReader, image_pixels
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
@@ -64,7 +64,7 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
     face_offset = corner_offset = surface_offset = 0
     for instance in depsgraph.object_instances:
         obj = instance.object
-        if obj.type not in GEOMETRY_TYPES or _hidden(instance):
+        if obj.type not in GEOMETRY_TYPES or hidden_from_render(instance):
             continue
         original = None if instance.is_instance else obj.original
         if original is not None and (original.library is not None or original.data.library is not None):
@@ -201,12 +201,6 @@ def _get(collection, attribute: str, size: int, dtype) -> np.ndarray:
     values = np.empty(size, dtype)
     collection.foreach_get(attribute, values)
     return values
-
-
-def _hidden(instance) -> bool:
-    source = instance.object.original
-    parent = instance.parent.original if instance.is_instance and instance.parent else None
-    return bool(source.hide_render or (parent is not None and parent.hide_render))
 
 
 def _join(parts: list[dict], lamps, emitters, sky, textures) -> Scene:

@@ -110,11 +110,13 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
         images.check_display(view["view"], view["look"], view["display"])
     settings, aa = _settings(options, exported.scene, scene.unit_settings.scale_length)
     seconds = {"export": time.perf_counter() - clock}
+    _stage_done(progress, "export")
 
     cache = FormFactorCache(options.cache) if options.use_cache else None
     result = core_bake.bake(exported.scene, settings, progress=progress, cache=cache)
     seconds["form_factors"] = result.seconds["form_factors"] if result.cache_status != "hit" else 0.0
     seconds["solve"] = result.seconds["solve"]
+    _stage_done(progress, "solve")
 
     clock = time.perf_counter()
     image = None
@@ -130,11 +132,18 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     else:
         write_back(exported.objects, result.corner_radiance, result.corner_irradiance, warnings)
     seconds["writeback"] = time.perf_counter() - clock
+    _stage_done(progress, "writeback")
     for message in warnings:
         warn(message)
     report = _report(result, exported, seconds, scene.unit_settings.scale_length)
     _write_outputs(output, options, image, view, report)
     return report
+
+
+def _stage_done(progress, stage: str) -> None:
+    """Stages that are not split into jobs report once, when they end."""
+    if progress is not None:
+        progress(stage, 1, 1)
 
 
 def _settings(options: BakeOptions, scene, unit_scale: float):

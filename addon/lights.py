@@ -18,7 +18,7 @@ def export_lights(depsgraph: bpy.types.Depsgraph, warnings: list[str]) -> tuple[
     lamps, polygons, radiance, spreads = [], [], [], []
     for instance in depsgraph.object_instances:
         obj = instance.object
-        if obj.type != "LIGHT" or _hidden(instance):
+        if obj.type != "LIGHT" or hidden_from_render(instance):
             continue
         light = obj.data
         matrix = np.array(instance.matrix_world, float)
@@ -69,7 +69,8 @@ def _polygon_area(polygon: np.ndarray) -> float:
     return 0.5 * float(np.linalg.norm(vectors.sum(axis=0)))
 
 
-def _hidden(instance) -> bool:
+def hidden_from_render(instance) -> bool:
+    """Whether a depsgraph instance (or the object instancing it) is disabled for render."""
     source = instance.object.original
     parent = instance.parent.original if instance.is_instance and instance.parent else None
     return bool(source.hide_render or (parent is not None and parent.hide_render))

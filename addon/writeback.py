@@ -31,9 +31,7 @@ def write_back(objects: list[ExportedObject], radiance: np.ndarray, irradiance: 
         for name, values in ((RADIANCE, radiance), (IRRADIANCE, irradiance)):
             per_loop = _original_loops(exported, mesh, values[exported.corners.start:exported.corners.stop])
             _store(mesh, name, per_loop)
-        attributes = mesh.color_attributes
-        attributes.active_color = attributes[RADIANCE]
-        attributes.render_color_index = attributes.find(RADIANCE)
+        _show(mesh)
         mesh.update()
     return len(baked)
 
@@ -152,6 +150,12 @@ def _patch_mesh(name: str, patches, chosen: np.ndarray, node_radiance, node_irra
     layer.uv.foreach_set("vector", uv.astype(np.float32).ravel())
     for attribute, values in ((RADIANCE, node_radiance), (IRRADIANCE, node_irradiance)):
         _store(mesh, attribute, values[corner_nodes])
-    mesh.color_attributes.active_color = mesh.color_attributes[RADIANCE]
-    mesh.color_attributes.render_color_index = mesh.color_attributes.find(RADIANCE)
+    _show(mesh)
     return mesh
+
+
+def _show(mesh) -> None:
+    """Make the baked radiance the colour attribute the viewport and renders use."""
+    attributes = mesh.color_attributes
+    attributes.active_color = attributes[RADIANCE]
+    attributes.render_color_index = attributes.find(RADIANCE)
