@@ -152,6 +152,14 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     cache.add_argument("--cache", type=Path, metavar="DIR",
                        help="form-factor cache folder (default: the per-user cache, see 'goral cache --info')")
     cache.add_argument("--no-cache", action="store_true", help="neither read nor write cached form factors")
+    farm = parser.add_argument_group("farm")
+    farm.add_argument("--scheduler", metavar="ADDRESS",
+                      help="bake on a farm: tcp://host:port or tls://host:port (default: a local farm)")
+    farm.add_argument("--workers", type=int, metavar="N",
+                      help="size of the local farm (default: one worker per core; 0 runs jobs in this process)")
+    farm.add_argument("--tls-dir", type=Path, metavar="DIR", help="client certificates from 'goral farm-certs DIR'")
+    farm.add_argument("--timeout", type=float, default=60.0, metavar="SECONDS",
+                      help="give up (exit 3) when no worker answers for this long (default: %(default)s)")
     parser.add_argument("--bake-copies", action="store_true",
                         help="instead of colouring the original meshes, write the baked geometry at full "
                         "detail into a 'Goral Baked' collection and hide the originals from render")
@@ -170,7 +178,8 @@ def _run_bake(args: argparse.Namespace) -> int:
                           resolution=args.resolution, quality=args.quality, patch_size=args.patch_size,
                           aa=args.aa, form_factors=args.form_factors, solver=args.solver, seed=args.seed,
                           frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report,
-                          bake_copies=args.bake_copies)
+                          bake_copies=args.bake_copies, scheduler=args.scheduler, workers=args.workers,
+                          tls_dir=args.tls_dir, timeout=args.timeout)
     progress = ProgressPrinter(quiet=args.quiet)
     report = bake_file(options, progress=progress, warn=lambda m: print(f"goral: warning: {m}", file=sys.stderr))
     progress.note(f"baked {report['patches']} patches, {report['rays']} rays; form-factor cache "
@@ -203,6 +212,79 @@ def _run_cache(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _scheduler_arguments(parser: argparse.ArgumentParser) -> None:
+    from pathlib import Path
+
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to listen on (default: %(default)s, loopback only; any other "
+                        "needs --tls-dir)")
+    parser.add_argument("--port", type=int, default=8786, help="port (default: %(default)s; 0 picks one)")
+    parser.add_argument("--tls-dir", type=Path, metavar="DIR",
+                        help="certificates from 'goral farm-certs DIR': mutual TLS, tls:// addresses")
+    parser.add_argument("--dashboard", action="store_true",
+                        help="serve Dask's dashboard on 127.0.0.1:8787 (needs the bokeh extra)")
+    parser.add_argument("--address-file", type=Path, help=argparse.SUPPRESS)
+
+
+def _run_scheduler(args: argparse.Namespace) -> int:
+    from .farm.services import run_scheduler
+
+    security = _farm_security("scheduler", args.tls_dir, listen=args.host)
+    run_scheduler(args.host, args.port, security, args.dashboard, args.address_file,
+                  announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True))
+    return EXIT_OK
+
+
+def _worker_arguments(parser: argparse.ArgumentParser) -> None:
+    from pathlib import Path
+
+    parser.add_argument("--scheduler", required=True, metavar="ADDRESS",
+                        help="tcp://host:port, or tls://host:port with --tls-dir")
+    parser.add_argument("--nthreads", type=int, default=1, help="job threads (default: %(default)s; "
+                        "one Embree scene per process scales better than threads)")
+    parser.add_argument("--memory-limit", default="4GiB", metavar="SIZE",
+                        help="memory this worker may use, e.g. 8GiB (default: %(default)s)")
+    parser.add_argument("--tls-dir", type=Path, metavar="DIR", help="certificates from 'goral farm-certs DIR'")
+    parser.add_argument("--name", help="worker name shown by the scheduler")
+
+
+def _run_worker(args: argparse.Namespace) -> int:
+    from .farm.services import run_worker
+
+    security = _farm_security("worker", args.tls_dir)
+    run_worker(args.scheduler, args.nthreads, args.memory_limit, security, args.name,
+               announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True))
+    return EXIT_OK
+
+
+def _certs_arguments(parser: argparse.ArgumentParser) -> None:
+    from pathlib import Path
+
+    parser.add_argument("folder", type=Path, metavar="DIR", help="where to write the CA, certificates and keys")
+    parser.add_argument("--host", action="append", default=[], metavar="NAME",
+                        help="a name or address the scheduler is reached by (repeatable; loopback always)")
+    parser.add_argument("--overwrite", action="store_true", help="replace certificates already in DIR")
+
+
+def _run_certs(args: argparse.Namespace) -> int:
+    from .farm.certs import write_farm_certificates
+
+    hosts = ["127.0.0.1", "localhost", *args.host]
+    for path in write_farm_certificates(args.folder, hosts=hosts, overwrite=args.overwrite).values():
+        print(path)
+    return EXIT_OK
+
+
+def _farm_security(role: str, tls_dir, listen: str | None = None):
+    if listen is not None and (tls_dir is not None or listen not in {"127.0.0.1", "localhost", "::1"}):
+        from .farm.security import check_listen_address
+        check_listen_address(listen, tls_dir)
+    if tls_dir is None:
+        return None
+    from .farm.security import security_for
+    return security_for(role, tls_dir)
+
+
 COMMANDS: tuple[Command, ...] = (
     Command(
         name="version",
@@ -221,6 +303,24 @@ COMMANDS: tuple[Command, ...] = (
         help="show or empty the form-factor cache",
         add_arguments=_cache_arguments,
         run=_run_cache,
+    ),
+    Command(
+        name="scheduler",
+        help="run a farm scheduler (loopback unless --tls-dir)",
+        add_arguments=_scheduler_arguments,
+        run=_run_scheduler,
+    ),
+    Command(
+        name="worker",
+        help="run a farm worker in this process",
+        add_arguments=_worker_arguments,
+        run=_run_worker,
+    ),
+    Command(
+        name="farm-certs",
+        help="write a CA and scheduler, worker and client certificates for mutual TLS",
+        add_arguments=_certs_arguments,
+        run=_run_certs,
     ),
     Command(
         name="demo",

@@ -6,6 +6,7 @@ temporary name then moved into place, so a failed bake leaves no user file behin
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -59,6 +60,10 @@ class BakeOptions:
     use_cache: bool = True
     report: Path | None = None
     bake_copies: bool = False
+    scheduler: str | None = None
+    workers: int | None = None
+    tls_dir: Path | None = None
+    timeout: float = 60.0
 
 
 def check_paths(options: BakeOptions) -> Path:
@@ -113,17 +118,18 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     _stage_done(progress, "export")
 
     cache = FormFactorCache(options.cache) if options.use_cache else None
-    result = core_bake.bake(exported.scene, settings, progress=progress, cache=cache)
-    seconds["form_factors"] = result.seconds["form_factors"] if result.cache_status != "hit" else 0.0
-    seconds["solve"] = result.seconds["solve"]
-    _stage_done(progress, "solve")
+    with _runner(options) as run:
+        result = core_bake.bake(exported.scene, settings, run=run, progress=progress, cache=cache)
+        seconds["form_factors"] = result.seconds["form_factors"] if result.cache_status != "hit" else 0.0
+        seconds["solve"] = result.seconds["solve"]
+        _stage_done(progress, "solve")
 
-    clock = time.perf_counter()
-    image = None
-    if camera is not None:
-        image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky, camera,
-                              aa=aa, seed=options.seed, progress=progress)
-    seconds["render"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        image = None
+        if camera is not None:
+            image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky, camera,
+                                  aa=aa, seed=options.seed, run=run, progress=progress)
+        seconds["render"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
     warnings = exported.warnings + result.warnings
@@ -138,6 +144,15 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     report = _report(result, exported, seconds, scene.unit_settings.scale_length)
     _write_outputs(output, options, image, view, report)
     return report
+
+
+def _runner(options: BakeOptions):
+    """Where jobs run: here (--workers 0), a local farm on demand, or the given scheduler."""
+    if options.workers == 0 and options.scheduler is None:
+        return contextlib.nullcontext(core_bake.run_here)
+    from ..farm.session import OnDemandFarm
+
+    return OnDemandFarm(options.scheduler, options.workers, options.tls_dir, options.timeout)
 
 
 def _stage_done(progress, stage: str) -> None:

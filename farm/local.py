@@ -1,0 +1,110 @@
+"""A farm on this machine, started on demand: one scheduler and N worker processes on loopback.
+
+Workers are explicit ``python -m goral worker`` subprocesses connected over
+``tcp://127.0.0.1``, never multiprocessing children: inside Blender, spawning re-runs
+the main script, and a script that imports bpy fails in the child.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ..core.errors import FarmError
+from .services import ONE_THREAD
+
+START_TIMEOUT = 60.0
+
+
+class LocalFarm:
+    """Scheduler and workers as child processes; a context manager that tears them down.
+
+    Parameters
+    ----------
+    workers : how many worker processes (each with one thread)
+    memory_limit : per worker, e.g. "4GiB" (Blender itself needs RAM too)
+    python : the interpreter that runs them (this one by default)
+    """
+
+    def __init__(self, workers: int = 2, memory_limit: str = "4GiB", python: str | None = None):
+        if workers < 1:
+            raise FarmError(f"a local farm needs at least one worker, got {workers}")
+        self.workers = workers
+        self.memory_limit = memory_limit
+        self.python = python or _python()
+        self.address: str | None = None
+        self.processes: list[subprocess.Popen] = []
+        self._folder = tempfile.TemporaryDirectory(prefix="goral-farm-")
+
+    def __enter__(self) -> LocalFarm:
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def start(self) -> str:
+        folder = Path(self._folder.name)
+        address_file = folder / "scheduler-address"
+        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file)],
+                                          folder / "scheduler.log"))
+        self.address = _wait_for_file(address_file, self.processes[0])
+        for index in range(self.workers):
+            self.processes.append(self._spawn(["worker", "--scheduler", self.address, "--nthreads", "1",
+                                               "--memory-limit", self.memory_limit,
+                                               "--name", f"local-{index}"], folder / f"worker-{index}.log"))
+        return self.address
+
+    def worker_processes(self) -> list[subprocess.Popen]:
+        return self.processes[1:]
+
+    def close(self) -> None:
+        for process in reversed(self.processes):
+            if process.poll() is None:
+                process.terminate()
+        deadline = time.monotonic() + 10
+        for process in self.processes:
+            try:
+                process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        self.processes.clear()
+        self._folder.cleanup()
+
+    def _spawn(self, arguments: list[str], log: Path) -> subprocess.Popen:
+        environment = {**os.environ, **ONE_THREAD}
+        with open(log, "wb") as output:
+            return subprocess.Popen([self.python, "-m", "goral", *arguments], stdout=output,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=environment)
+
+
+def _wait_for_file(path: Path, process: subprocess.Popen) -> str:
+    deadline = time.monotonic() + START_TIMEOUT
+    while time.monotonic() < deadline:
+        if path.exists():
+            return path.read_text().strip()
+        if process.poll() is not None:
+            raise FarmError(f"the local scheduler exited at start (code {process.returncode}); "
+                            "run 'python -m goral scheduler' by hand to see why")
+        time.sleep(0.05)
+    raise FarmError(f"the local scheduler did not start within {START_TIMEOUT:.0f} s")
+
+
+def _python() -> str:
+    """The Python that can run ``-m goral``: inside Blender sys.executable is Blender itself."""
+    executable = Path(sys.executable)
+    if executable.name.startswith("python"):
+        return str(executable)
+    found = sorted(Path(sys.prefix).glob("bin/python3*")) or sorted(Path(sys.prefix).glob("python*.exe"))
+    if not found:
+        raise FarmError(f"cannot find a Python interpreter beside {executable} to start local workers")
+    return str(found[0])

@@ -1,0 +1,117 @@
+"""Jobs on Dask workers behind the engine's one small interface: run(function, jobs, on_done).
+
+The rest of Goral does not know whether jobs run here, on a local cluster or on a farm.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+import uuid
+from pathlib import Path
+from typing import Callable, Sequence
+
+from .. import __version__
+from ..core.errors import FarmError
+
+PACKAGE = Path(__file__).resolve().parents[1]
+# Arguments of these types travel inside each job; anything else that several jobs share
+# (the scene's geometry, say) is scattered to the workers once per bake.
+SMALL = (int, float, str, bool, type(None), tuple)
+POLL = 0.02  # seconds between looks at the jobs of a stage
+
+
+def code_fingerprint() -> tuple[str, str]:
+    """Goral's version and a hash of its engine and farm sources, as this process has them."""
+    digest = hashlib.sha256()
+    for path in sorted(PACKAGE.glob("core/*.py")) + sorted(PACKAGE.glob("farm/*.py")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return __version__, digest.hexdigest()[:16]
+
+
+def check_workers(client) -> int:
+    """Refuse workers that run other Goral code than this client; returns how many there are."""
+    mine = code_fingerprint()
+    theirs = client.run(code_fingerprint)
+    for address, fingerprint in sorted(theirs.items()):
+        if tuple(fingerprint) != mine:
+            raise FarmError(f"worker {address} runs Goral {fingerprint[0]} (code {fingerprint[1]}), this "
+                            f"client {mine[0]} (code {mine[1]}): install the same Goral on every machine")
+    return len(theirs)
+
+
+class DaskRunner:
+    """Runs a stage's jobs on a Dask client's workers and returns results in job order.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    timeout : seconds to wait while no worker is connected before giving up
+    """
+
+    def __init__(self, client, timeout: float = 60.0):
+        self.client = client
+        self.timeout = timeout
+        self.bake_id = uuid.uuid4().hex[:12]   # keys of one bake never collide with another's
+        self._scattered: dict[int, object] = {}
+
+    def __call__(self, function: Callable, jobs: Sequence[tuple],
+                 on_done: Callable[[int], None] | None = None) -> list:
+        name = getattr(function, "__name__", "job")
+        shared = self._shared_positions(jobs)
+        arguments = [tuple(self._scatter(v) if i in shared else v for i, v in enumerate(job)) for job in jobs]
+        futures = [self.client.submit(function, *args, key=f"goral-{self.bake_id}-{name}-{index}",
+                                      pure=False, retries=2)
+                   for index, args in enumerate(arguments)]
+        pending, finished, lonely_since = set(futures), 0, None
+        try:
+            while pending:
+                done = {future for future in pending if future.done()}
+                pending -= done
+                if not done:
+                    time.sleep(POLL)
+                for future in done:
+                    if future.status == "error":
+                        raise FarmError(f"a {name} job failed on the farm: {future.exception()}")
+                finished += len(done)
+                if done and on_done is not None:
+                    on_done(finished)
+                lonely_since = self._check_alive(lonely_since)
+            return self.client.gather(futures)
+        finally:
+            for future in futures:
+                future.release()
+
+    @staticmethod
+    def _shared_positions(jobs: Sequence[tuple]) -> set[int]:
+        """Argument positions holding one and the same large object in every job."""
+        if len(jobs) < 2:
+            return set()
+        first = jobs[0]
+        return {i for i, value in enumerate(first)
+                if not isinstance(value, SMALL) and all(job[i] is value for job in jobs)}
+
+    def _scatter(self, value):
+        """One scattered copy per object and bake; the workers fetch it when a job needs it."""
+        key = id(value)
+        if key not in self._scattered:
+            self._scattered[key] = (value, self.client.scatter(value, hash=False))
+        return self._scattered[key][1]
+
+    def _check_alive(self, lonely_since: float | None) -> float | None:
+        if self.client.scheduler_info().get("workers"):
+            return None
+        now = time.monotonic()
+        if lonely_since is None:
+            return now
+        if now - lonely_since > self.timeout:
+            raise FarmError(f"no worker has been connected to the scheduler for {self.timeout:.0f} s: "
+                            "start workers (python -m goral worker --scheduler ADDRESS) or raise --timeout")
+        return lonely_since
+
+    def close(self) -> None:
+        """Forget the scattered data of this bake (the workers release it)."""
+        for _, future in self._scattered.values():
+            future.release()
+        self._scattered.clear()

@@ -1,0 +1,80 @@
+"""The farm's long-running processes: a Dask scheduler and workers, started by ``goral``.
+
+The process ``goral worker`` starts is the worker itself (no nanny child): stopping or
+killing it loses exactly that worker, and any Python process that can import ``goral``
+— a headless Blender included — can be one.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+from pathlib import Path
+
+# Job code runs numpy and LAPACK; one BLAS thread per worker keeps results identical
+# whatever the number of workers, and leaves the cores to the workers themselves.
+ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+
+
+def run_scheduler(host: str = "127.0.0.1", port: int = 8786, security=None, dashboard: bool = False,
+                  address_file: Path | None = None, announce=print) -> None:
+    """Run a scheduler until interrupted; writes its address to ``address_file`` once listening."""
+    asyncio.run(_scheduler(host, port, security, dashboard, address_file, announce))
+
+
+async def _scheduler(host, port, security, dashboard, address_file, announce):
+    from distributed import Scheduler
+
+    protocol = "tls" if security is not None else "tcp"
+    scheduler = Scheduler(host=f"{protocol}://{host}", port=port, security=security,
+                          dashboard=dashboard, dashboard_address="127.0.0.1:8787" if dashboard else None)
+    async with scheduler:
+        announce(f"scheduler listening at {scheduler.address}")
+        if dashboard and "dashboard" in scheduler.services:
+            announce(f"dashboard at http://127.0.0.1:{scheduler.services['dashboard'].port}/status")
+        if address_file is not None:
+            _write_atomically(address_file, scheduler.address)
+        await _until_stopped(scheduler)
+
+
+def run_worker(scheduler_address: str, nthreads: int = 1, memory_limit: str | int = "4GiB",
+               security=None, name: str | None = None, announce=print) -> None:
+    """Run one worker in this very process until the scheduler goes away or it is stopped."""
+    os.environ.update(ONE_THREAD)
+    asyncio.run(_worker(scheduler_address, nthreads, memory_limit, security, name, announce))
+
+
+async def _worker(scheduler_address, nthreads, memory_limit, security, name, announce):
+    from distributed import Worker
+
+    worker = Worker(scheduler_address, nthreads=nthreads, memory_limit=memory_limit, security=security,
+                    name=name, host="127.0.0.1" if scheduler_address.split("://")[-1].startswith("127.")
+                    else None)
+    async with worker:
+        announce(f"worker {worker.address} joined {scheduler_address}")
+        await _until_stopped(worker)
+
+
+async def _until_stopped(server) -> None:
+    """Wait for the server to finish, or for SIGTERM/SIGINT, then close it cleanly."""
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        try:
+            loop.add_signal_handler(signum, stop.set)
+        except (NotImplementedError, RuntimeError):
+            pass
+    finished = asyncio.ensure_future(server.finished())
+    stopped = asyncio.ensure_future(stop.wait())
+    await asyncio.wait({finished, stopped}, return_when=asyncio.FIRST_COMPLETED)
+    stopped.cancel()
+    if not finished.done():
+        await server.close()
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    path = Path(path)
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_text(text)
+    os.replace(temporary, path)

@@ -1,0 +1,95 @@
+"""One bake's connection to a farm: local by default, a remote scheduler when given."""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from pathlib import Path
+
+from ..core.errors import FarmError
+from .local import LocalFarm
+from .runner import DaskRunner, check_workers
+
+
+@contextmanager
+def farm_runner(scheduler: str | None = None, workers: int | None = None, tls_dir: Path | None = None,
+                timeout: float = 60.0, memory_limit: str = "4GiB"):
+    """Yield a DaskRunner for the bake; everything it started or held is gone afterwards.
+
+    With no ``scheduler`` a local farm of ``workers`` processes (the core count by
+    default) is started on loopback and torn down at the end.
+    """
+    from distributed import Client
+
+    local = None
+    if scheduler is None:
+        local = LocalFarm(workers or os.cpu_count() or 1, memory_limit=memory_limit)
+        scheduler = local.start()
+    client = None
+    try:
+        client = _connect(scheduler, tls_dir, timeout)
+        try:
+            client.wait_for_workers(1 if local is None else local.workers, timeout=timeout)
+        except TimeoutError:
+            raise FarmError(f"no worker joined {scheduler} within {timeout:.0f} s: start workers with "
+                            f"python -m goral worker --scheduler {scheduler}, or raise --timeout") from None
+        check_workers(client)
+        runner = DaskRunner(client, timeout=timeout)
+        try:
+            yield runner
+        finally:
+            runner.close()
+    finally:
+        if client is not None:
+            client.close()
+        if local is not None:
+            local.close()
+
+
+def _connect(address: str, tls_dir: Path | None, timeout: float):
+    from distributed import Client
+
+    security = None
+    if tls_dir is not None:
+        from .security import security_for
+        security = security_for("client", tls_dir)
+    try:
+        return Client(address, security=security, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError) as error:
+        raise FarmError(f"cannot reach the scheduler at {address} ({error}): check the address, that "
+                        "python -m goral scheduler runs there, and --tls-dir") from None
+
+
+# Below this many jobs in a stage, starting workers costs more than it saves (a local
+# farm takes ~1.4 s to start here; a 64-row form-factor block of a Cornell box ~0.3 s).
+FARM_MIN_JOBS = 16
+
+
+class OnDemandFarm:
+    """The default runner: jobs run here until a stage is big enough to pay for a farm,
+    which is then started once (locally, or by connecting to ``scheduler``) and reused."""
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None,
+                 tls_dir: Path | None = None, timeout: float = 60.0):
+        self.options = dict(scheduler=scheduler, workers=workers, tls_dir=tls_dir, timeout=timeout)
+        self.always = scheduler is not None or workers is not None
+        self._context = None
+        self._runner = None
+
+    def __enter__(self) -> OnDemandFarm:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._context is not None:
+            self._context.__exit__(*exc)
+            self._context = self._runner = None
+
+    def __call__(self, function, jobs, on_done=None) -> list:
+        from ..core.bake import run_here
+
+        if self._runner is None and (self.always or len(jobs) >= FARM_MIN_JOBS):
+            self._context = farm_runner(**self.options)
+            self._runner = self._context.__enter__()
+        if self._runner is None:
+            return run_here(function, jobs, on_done)
+        return self._runner(function, jobs, on_done)

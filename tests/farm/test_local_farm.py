@@ -1,0 +1,89 @@
+"""The farm with real worker processes on loopback: same bits on any worker count, survives a
+killed worker, and says clearly when there is no farm to run on."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from goral.core import render
+from goral.core.bake import BakeSettings, bake, run_here
+from goral.core.errors import FarmError
+from goral.core.formfactors import FormFactorSettings
+from goral.core.samples import cornell_box, cornell_camera
+from goral.farm.local import LocalFarm
+from goral.farm.session import farm_runner
+
+SETTINGS = BakeSettings(patch_size=0.08, form_factors=FormFactorSettings(block_rows=16))
+
+
+def baked(run):
+    result = bake(cornell_box(), SETTINGS, run=run)
+    image = render.render(result.geometry, result.node_irradiance, np.zeros(3), cornell_camera(48, 48),
+                          aa=2, run=run)
+    return result, image
+
+
+@pytest.fixture(scope="module")
+def in_process():
+    return baked(run_here)
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_any_worker_count_gives_the_same_bits(in_process, workers):
+    expected, expected_image = in_process
+    with farm_runner(workers=workers) as run:
+        result, image = baked(run)
+    assert np.array_equal(result.form_factors, expected.form_factors)
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
+    assert np.array_equal(image, expected_image)
+
+
+def test_a_worker_killed_during_form_factors_changes_nothing(in_process):
+    expected, _ = in_process
+    with LocalFarm(workers=3) as farm, farm_runner(scheduler=farm.address) as run:
+        victim = farm.worker_processes()[1]
+
+        def kill_once(stage, done, total):
+            if stage == "form_factors" and done == 2 and victim.poll() is None:
+                os.kill(victim.pid, signal.SIGKILL)
+
+        result = bake(cornell_box(), SETTINGS, run=run, progress=kill_once)
+        assert victim.poll() is not None                 # it really died mid-stage
+    assert np.array_equal(result.form_factors, expected.form_factors)
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
+
+
+def test_a_scheduler_without_workers_gives_up_after_the_timeout():
+    with LocalFarm(workers=1) as farm:
+        for worker in farm.worker_processes():
+            worker.kill()
+            worker.wait()
+        started = time.monotonic()
+        with pytest.raises(FarmError, match="no worker"):
+            with farm_runner(scheduler=farm.address, timeout=3) as run:
+                bake(cornell_box(), SETTINGS, run=run)
+        assert time.monotonic() - started < 30
+
+
+def test_an_unreachable_scheduler_is_a_farm_error():
+    with pytest.raises(FarmError, match="cannot reach the scheduler at tcp://127.0.0.1:9"):
+        with farm_runner(scheduler="tcp://127.0.0.1:9", timeout=2):
+            pass
+
+
+def test_bake_exits_3_when_the_farm_is_unreachable(tmp_path):
+    source = Path(__file__).resolve().parents[2] / "sample_scenes" / "furnace_box.blend"
+    done = subprocess.run([sys.executable, "-m", "goral", "bake", str(source), "-o", str(tmp_path / "o.blend"),
+                           "--scheduler", "tcp://127.0.0.1:9", "--timeout", "2", "--no-cache"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 3, done.stderr
+    assert done.stderr.strip().splitlines()[-1].startswith("goral: error: cannot reach the scheduler")
+    assert not (tmp_path / "o.blend").exists()
