@@ -19,6 +19,7 @@ PACKAGE = Path(__file__).resolve().parents[1]
 # (the scene's geometry, say) is scattered to the workers once per bake.
 SMALL = (int, float, str, bool, type(None), tuple)
 POLL = 0.02  # seconds between looks at the jobs of a stage
+IN_FLIGHT = 2  # jobs handed to each worker at once: one running, one ready behind it
 
 
 def code_fingerprint() -> tuple[str, str]:
@@ -58,29 +59,42 @@ class DaskRunner:
 
     def __call__(self, function: Callable, jobs: Sequence[tuple],
                  on_done: Callable[[int], None] | None = None) -> list:
+        """Hand out jobs as workers free up: at most IN_FLIGHT per worker at a time.
+
+        Dask would otherwise assign every job at once, mostly to the worker holding the
+        shared data; handing them out as others finish is the dynamic load balancing that
+        lets a fast machine take more jobs than a slow or busy one.
+        """
         name = getattr(function, "__name__", "job")
         shared = self._shared_positions(jobs)
-        arguments = [tuple(self._scatter(v) if i in shared else v for i, v in enumerate(job)) for job in jobs]
-        futures = [self.client.submit(function, *args, key=f"goral-{self.bake_id}-{name}-{index}",
-                                      pure=False, retries=2)
-                   for index, args in enumerate(arguments)]
-        pending, finished, lonely_since = set(futures), 0, None
+        waiting = list(enumerate(jobs))[::-1]
+        results: list = [None] * len(jobs)
+        running: dict = {}
+        finished, lonely_since = 0, None
         try:
-            while pending:
-                done = {future for future in pending if future.done()}
-                pending -= done
+            while waiting or running:
+                window = IN_FLIGHT * max(1, len(self.client.scheduler_info().get("workers", {})))
+                while waiting and len(running) < window:
+                    index, job = waiting.pop()
+                    args = tuple(self._scatter(v) if i in shared else v for i, v in enumerate(job))
+                    future = self.client.submit(function, *args, key=f"goral-{self.bake_id}-{name}-{index}",
+                                                pure=False, retries=2)
+                    running[future] = index
+                done = [future for future in running if future.done()]
                 if not done:
                     time.sleep(POLL)
                 for future in done:
                     if future.status == "error":
                         raise FarmError(f"a {name} job failed on the farm: {future.exception()}")
+                    results[running.pop(future)] = future.result()
+                    future.release()
                 finished += len(done)
                 if done and on_done is not None:
                     on_done(finished)
                 lonely_since = self._check_alive(lonely_since)
-            return self.client.gather(futures)
+            return results
         finally:
-            for future in futures:
+            for future in running:
                 future.release()
 
     @staticmethod

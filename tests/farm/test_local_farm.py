@@ -87,3 +87,68 @@ def test_bake_exits_3_when_the_farm_is_unreachable(tmp_path):
     assert done.returncode == 3, done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith("goral: error: cannot reach the scheduler")
     assert not (tmp_path / "o.blend").exists()
+
+
+def test_two_bakes_at_once_on_one_farm_match_bakes_alone(in_process):
+    from concurrent.futures import ThreadPoolExecutor
+
+    expected, _ = in_process
+    other_settings = BakeSettings(patch_size=0.1, form_factors=FormFactorSettings(block_rows=16, seed=3))
+    alone = bake(cornell_box(), other_settings)
+    with LocalFarm(workers=2) as farm:
+        def bake_on_farm(settings):
+            with farm_runner(scheduler=farm.address) as run:
+                return bake(cornell_box(), settings, run=run)
+        with ThreadPoolExecutor(2) as pool:
+            first, second = pool.map(bake_on_farm, [SETTINGS, other_settings])
+    assert np.array_equal(first.form_factors, expected.form_factors)
+    assert np.array_equal(second.form_factors, alone.form_factors)
+
+
+def test_a_worker_can_live_in_a_blender_python(tmp_path):
+    # The worker process imports bpy first, as a headless Blender running Goral would.
+    with LocalFarm(workers=1) as farm:
+        script = ("import bpy, sys; from goral.farm.services import run_worker; "
+                  f"run_worker({farm.address!r}, name='blender')")
+        blender = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.DEVNULL)
+        try:
+            from distributed import Client
+            with Client(farm.address, set_as_default=False) as client:
+                client.wait_for_workers(2, timeout=60)
+                names = {w["name"] for w in client.scheduler_info()["workers"].values()}
+                assert "blender" in names
+                where = client.run(lambda: "bpy" in sys.modules)
+                assert sorted(where.values()) == [False, True]
+            with farm_runner(scheduler=farm.address) as run:
+                result = bake(cornell_box(), SETTINGS, run=run)
+            assert np.isfinite(result.corner_radiance).all()
+        finally:
+            blender.terminate()
+            blender.wait(timeout=30)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores to slow one worker")
+def test_a_slowed_worker_takes_fewer_blocks():
+    # Worker 0 shares core 0 with a CPU-burning neighbour (half speed); worker 1 has core 1.
+    from distributed import get_task_stream
+
+    cores = sorted(os.sched_getaffinity(0))[:2]
+    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        with LocalFarm(workers=2) as farm:
+            slow, fast = farm.worker_processes()
+            for pid, core in ((slow.pid, cores[0]), (burner.pid, cores[0]), (fast.pid, cores[1])):
+                os.sched_setaffinity(pid, {core})
+            settings = BakeSettings(patch_size=0.05, form_factors=FormFactorSettings(block_rows=8))
+            with farm_runner(scheduler=farm.address) as run:
+                run.client.wait_for_workers(2, timeout=60)
+                names = {address: info["name"] for address, info in
+                         run.client.scheduler_info()["workers"].items()}
+                with get_task_stream(run.client) as stream:
+                    bake(cornell_box(), settings, run=run)
+            blocks = [names[task["worker"]] for task in stream.data if "compute_block" in task["key"]]
+    finally:
+        burner.kill()
+        burner.wait()
+    slow_share = blocks.count("local-0") / len(blocks)
+    assert len(blocks) >= 100 and slow_share <= 0.4, (slow_share, len(blocks))
