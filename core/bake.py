@@ -13,25 +13,44 @@ from . import formfactors, lighting, shading, solvers
 from .cache import FormFactorCache, cache_key
 from .errors import CacheError, SceneError
 from .formfactors import FormFactorSettings
+from .matrix import BlockMatrix
+from .matrix import solve as solve_blocks
 from .geometry import PatchGeometry
 from .patches import Patches, subdivide
 from .scene import CheckedScene, Scene, check
 
-# run(function, argument tuples, on_done) -> results in the same order, calling
-# on_done(count finished) as jobs end. The default runs jobs here, one after another;
-# the farm passes one that runs them on Dask workers.
-JobRunner = Callable[[Callable, Sequence[tuple], Callable[[int], None] | None], list]
 Progress = Callable[[str, int, int], None]
 
 
-def run_here(function: Callable, jobs: Sequence[tuple], progress: Callable[[int], None] | None = None) -> list:
-    """Run jobs in this process, in order."""
-    results = []
-    for done, arguments in enumerate(jobs, 1):
-        results.append(function(*arguments))
-        if progress is not None:
-            progress(done)
-    return results
+class Here:
+    """The job interface every runner offers, running jobs in this process, in order.
+
+    ``run(function, jobs, on_done)`` returns results in job order, calling on_done(count
+    finished) as jobs end; ``keep`` returns handles to results left where the jobs ran
+    (here: the results), ``fetch`` brings kept results back, ``release`` lets them go.
+    The farm's runner offers the same on Dask workers.
+    """
+
+    def __call__(self, function: Callable, jobs: Sequence[tuple],
+                 on_done: Callable[[int], None] | None = None) -> list:
+        results = []
+        for done, arguments in enumerate(jobs, 1):
+            results.append(function(*arguments))
+            if on_done is not None:
+                on_done(done)
+        return results
+
+    keep = __call__
+
+    def fetch(self, handles: Sequence) -> list:
+        return list(handles)
+
+    def release(self, handles: Sequence) -> None:
+        pass
+
+
+run_here = Here()
+JobRunner = Here
 
 
 @dataclass(frozen=True)
@@ -64,7 +83,8 @@ class Bake:
     ----------
     checked : the validated scene (skipped faces counted there)
     patches, geometry : the patches and their ray tracer
-    form_factors : (n, n) float32; escape : (n,) float32 share of each hemisphere open to sky
+    matrix : F in row blocks, held by the runner (``form_factors`` fetches all of it)
+    escape : (n,) float32 share of each hemisphere open to sky
     direct : (n, 3) irradiance from lamps, area emitters and sky
     emitted : (n, 3) E of the system: π·L_e + ρ·direct
     solution : the solver's result (radiosity B (n, 3))
@@ -80,7 +100,7 @@ class Bake:
     checked: CheckedScene
     patches: Patches
     geometry: PatchGeometry
-    form_factors: np.ndarray
+    matrix: BlockMatrix
     escape: np.ndarray
     direct: np.ndarray
     emitted: np.ndarray
@@ -95,41 +115,62 @@ class Bake:
     cache_status: str = "off"
     warnings: list = field(default_factory=list)
 
+    @property
+    def form_factors(self) -> np.ndarray:
+        """All of F, (n, n) float32, fetched from wherever its blocks are."""
+        return self.matrix.dense()
+
+
+def form_factor_matrix(geometry: PatchGeometry, settings: FormFactorSettings,
+                       run: JobRunner = run_here, progress: Progress | None = None) -> BlockMatrix:
+    """All rows of F as independent row-block jobs, kept where they were computed."""
+    n = len(geometry.patches)
+    jobs = [(geometry, lo, hi, settings) for lo, hi in formfactors.row_blocks(n, settings)]
+    tick = None if progress is None else (lambda done: progress("form_factors", done, len(jobs)))
+    return BlockMatrix(run, run.keep(formfactors.compute_block, jobs, tick), n)
+
 
 def compute_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
                          run: JobRunner = run_here, progress: Progress | None = None
                          ) -> tuple[np.ndarray, np.ndarray, int]:
-    """All rows of F, computed as independent row-block jobs."""
-    n = len(geometry.patches)
-    jobs = [(geometry, lo, hi, settings) for lo, hi in formfactors.row_blocks(n, settings)]
-    tick = None if progress is None else (lambda done: progress("form_factors", done, len(jobs)))
-    blocks = run(formfactors.compute_block, jobs, tick)
-    return formfactors.assemble(blocks, n)
+    """All of F (n, n) float32 here, the escape fractions (n,) and the rays cast."""
+    matrix = form_factor_matrix(geometry, settings, run, progress)
+    try:
+        escape, rays = matrix.summaries()
+        return matrix.dense(), escape, rays
+    finally:
+        matrix.release()
 
 
 def cached_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
                         cache: FormFactorCache | None, run: JobRunner = run_here,
                         progress: Progress | None = None, warnings: list | None = None):
-    """F and escape from the cache when it has them, else computed and stored.
+    """F (in blocks) and escape from the cache when it has them, else computed and stored.
 
-    Returns (F, escape, rays, status); a cache that cannot be written costs a warning,
-    not the bake.
+    Returns (matrix, escape, rays, status); a cache that cannot be written costs a
+    warning, not the bake. Computed blocks stay where they were made; only the cache
+    file sees all of F, streamed to it block by block.
     """
     warnings = [] if warnings is None else warnings
+    n = len(geometry.patches)
+    key = cache_key(geometry.patches, settings) if cache is not None else None
+    if cache is not None:
+        found = cache.load(key, n)
+        if found.warning:
+            warnings.append(found.warning)
+        if found.status == "hit":
+            blocks = [formfactors.FormFactorBlock(lo, hi, found.matrix[lo:hi], found.escape[lo:hi], 0)
+                      for lo, hi in formfactors.row_blocks(n, settings)]
+            return BlockMatrix(run_here, blocks, n), found.escape, 0, "hit"
+    matrix = form_factor_matrix(geometry, settings, run, progress)
+    escape, rays = matrix.summaries()
     if cache is None:
-        return (*compute_form_factors(geometry, settings, run, progress), "off")
-    key = cache_key(geometry.patches, settings)
-    found = cache.load(key, len(geometry.patches))
-    if found.warning:
-        warnings.append(found.warning)
-    if found.status == "hit":
-        return found.matrix, found.escape, 0, "hit"
-    F, escape, rays = compute_form_factors(geometry, settings, run, progress)
+        return matrix, escape, rays, "off"
     try:
-        cache.store(key, F, escape)
+        cache.store(key, matrix.row_blocks(), escape)
     except CacheError as error:
         warnings.append(str(error))
-    return F, escape, rays, "miss"
+    return matrix, escape, rays, "miss"
 
 
 def _check_memory(patch_count: int) -> None:
@@ -161,10 +202,14 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     seconds["patches"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    F, escape, rays, cache_status = cached_form_factors(geometry, settings.form_factors, cache, run,
-                                                        progress, warnings)
-    if settings.reciprocity:
-        F = formfactors.enforce_reciprocity(F, patches.areas)
+    matrix, escape, rays, cache_status = cached_form_factors(geometry, settings.form_factors, cache, run,
+                                                             progress, warnings)
+    if settings.reciprocity:  # needs F and its transpose together: done here, for small scenes
+        F = formfactors.enforce_reciprocity(matrix.dense(), patches.areas)
+        matrix.release()
+        matrix = BlockMatrix(run_here, [formfactors.FormFactorBlock(lo, hi, F[lo:hi], escape[lo:hi], 0)
+                                        for lo, hi in formfactors.row_blocks(len(patches), settings.form_factors)],
+                             len(patches))
     seconds["form_factors"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -174,13 +219,12 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
                                         settings.form_factors.seed)
     rays += geometry.tracer.rays_cast - before
     emitted = np.pi * patches.emission + patches.rho * direct
-    solution = solvers.solve(settings.solver, F, patches.rho, emitted, patches.areas,
-                             settings.tolerance)
+    solution = solve_blocks(settings.solver, matrix, patches.rho, emitted, patches.areas, settings.tolerance)
     seconds["solve"] = time.perf_counter() - clock
 
-    irradiance = direct + F.astype(np.float64) @ solution.radiosity
+    irradiance = direct + matrix.product(solution.radiosity)
     node_radiance = shading.node_values(patches, shading.radiance(solution.radiosity))
     node_irradiance = shading.node_values(patches, irradiance / np.pi)
-    return Bake(checked, patches, geometry, F, escape, direct, emitted, solution, irradiance,
+    return Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
                 node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
                 shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings)

@@ -166,8 +166,11 @@ class FormFactorCache:
             os.utime(path)  # last use, for LRU eviction
         return CacheLookup(matrix, escape, "hit")
 
-    def store(self, key: str, matrix: np.ndarray, escape: np.ndarray) -> Path:
+    def store(self, key: str, matrix, escape: np.ndarray) -> Path:
         """Write F (n, n) and escape (n,) as float32 under key, atomically; return the path.
+
+        ``matrix`` is an (n, n) array, or an iterable of row blocks (r, n) in order,
+        which is streamed to the file without ever holding all of F.
 
         If a valid entry already exists it is kept, not rewritten. Concurrent stores of
         one key each write their own temporary file; the last rename wins, and both
@@ -180,12 +183,13 @@ class FormFactorCache:
             If the folder cannot be written (read-only, disk full); no temporary file is left.
         """
         path = self.path(key)
-        matrix = np.ascontiguousarray(matrix, DTYPE)
         escape = np.ascontiguousarray(escape, DTYPE)
         n = escape.shape[0] if escape.ndim == 1 else -1
-        if matrix.shape != (n, n):
-            raise ValueError(f"form factors must be (n, n) and escape (n,), "
-                             f"got {matrix.shape} and {escape.shape}")
+        if isinstance(matrix, np.ndarray):
+            if matrix.shape != (n, n):
+                raise ValueError(f"form factors must be (n, n) and escape (n,), "
+                                 f"got {matrix.shape} and {escape.shape}")
+            matrix = [matrix]
         if self._valid(path, key, n):
             with suppress(OSError):
                 os.utime(path)
@@ -307,16 +311,31 @@ def _header(key: str, n: int, checksum: str) -> bytes:
     return MAGIC + padded.to_bytes(4, "little") + text.ljust(padded)
 
 
-def _write(file, key: str, matrix: np.ndarray, escape: np.ndarray) -> None:
-    parts = [memoryview(matrix.reshape(-1)).cast("B"), memoryview(escape).cast("B")]
+def _write(file, key: str, row_blocks, escape: np.ndarray) -> None:
+    """Header, then F's rows block by block, then escape; the header's checksum is filled
+    in last (its length does not depend on the digest), so F is streamed, never held."""
+    n = len(escape)
+    placeholder = _header(key, n, "0" * 64)
+    file.write(placeholder)
     digest = hashlib.sha256()
-    for part in parts:
-        for lo in range(0, len(part), _CHUNK):
-            digest.update(part[lo:lo + _CHUNK])
-    file.write(_header(key, len(escape), digest.hexdigest()))
-    for part in parts:
-        for lo in range(0, len(part), _CHUNK):
-            file.write(part[lo:lo + _CHUNK])
+    rows = 0
+    for block in row_blocks:
+        block = np.ascontiguousarray(block, DTYPE)
+        if block.ndim != 2 or block.shape[1] != n:
+            raise ValueError(f"form-factor rows must be (r, {n}), got {block.shape}")
+        rows += len(block)
+        _write_part(file, digest, memoryview(block.reshape(-1)).cast("B"))
+    if rows != n:
+        raise ValueError(f"form factors must have {n} rows, got {rows}")
+    _write_part(file, digest, memoryview(escape).cast("B"))
+    file.seek(0)
+    file.write(_header(key, n, digest.hexdigest()))
+
+
+def _write_part(file, digest, part: memoryview) -> None:
+    for lo in range(0, len(part), _CHUNK):
+        digest.update(part[lo:lo + _CHUNK])
+        file.write(part[lo:lo + _CHUNK])
 
 
 def _read(file, key: str, patch_count: int, keep: bool) -> tuple[np.ndarray | None, np.ndarray | None]:

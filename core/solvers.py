@@ -78,10 +78,15 @@ def _lu(F, rho, emitted, areas, tolerance, max_iterations, preview):
 
 
 def _jacobi(F, rho, emitted, areas, tolerance, max_iterations, preview):
+    return jacobi(F.__matmul__, rho, emitted, tolerance, max_iterations)
+
+
+def jacobi(product, rho, emitted, tolerance, max_iterations=None):
+    """Jacobi sweeps B ← E + ρ·F·B, with F·X given as ``product(X)`` (so F may live elsewhere)."""
     B = emitted.copy()
     limit = max_iterations or 10_000
     for sweep in range(1, limit + 1):
-        new = emitted + rho * (F @ B)
+        new = emitted + rho * product(B)
         change = np.abs(new - B).max()
         B = new
         if change <= tolerance * max(np.abs(B).max(), 1e-300):

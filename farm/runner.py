@@ -59,6 +59,28 @@ class DaskRunner:
 
     def __call__(self, function: Callable, jobs: Sequence[tuple],
                  on_done: Callable[[int], None] | None = None) -> list:
+        """Run jobs and bring their results here, in job order."""
+        return self._run(function, jobs, on_done, keep=False)
+
+    def keep(self, function: Callable, jobs: Sequence[tuple],
+             on_done: Callable[[int], None] | None = None) -> list:
+        """Run jobs and leave their results on the workers: returns futures, in job order."""
+        return self._run(function, jobs, on_done, keep=True)
+
+    def fetch(self, handles: Sequence) -> list:
+        """Results of kept jobs, brought here (plain values pass through)."""
+        from distributed import Future
+
+        return [self.client.gather(h) if isinstance(h, Future) else h for h in handles]
+
+    def release(self, handles: Sequence) -> None:
+        from distributed import Future
+
+        for handle in handles:
+            if isinstance(handle, Future):
+                handle.release()
+
+    def _run(self, function: Callable, jobs: Sequence[tuple], on_done, keep: bool) -> list:
         """Hand out jobs as workers free up: at most IN_FLIGHT per worker at a time.
 
         Dask would otherwise assign every job at once, mostly to the worker holding the
@@ -86,8 +108,12 @@ class DaskRunner:
                 for future in done:
                     if future.status == "error":
                         raise FarmError(f"a {name} job failed on the farm: {future.exception()}")
-                    results[running.pop(future)] = future.result()
-                    future.release()
+                    index = running.pop(future)
+                    if keep:
+                        results[index] = future
+                    else:
+                        results[index] = future.result()
+                        future.release()
                 finished += len(done)
                 if done and on_done is not None:
                     on_done(finished)
@@ -100,11 +126,13 @@ class DaskRunner:
     @staticmethod
     def _shared_positions(jobs: Sequence[tuple]) -> set[int]:
         """Argument positions holding one and the same large object in every job."""
+        from distributed import Future
+
         if len(jobs) < 2:
             return set()
         first = jobs[0]
         return {i for i, value in enumerate(first)
-                if not isinstance(value, SMALL) and all(job[i] is value for job in jobs)}
+                if not isinstance(value, (*SMALL, Future)) and all(job[i] is value for job in jobs)}
 
     def _scatter(self, value):
         """One scattered copy per object and bake; the workers fetch it when a job needs it."""

@@ -27,8 +27,9 @@ async def _scheduler(host, port, security, dashboard, address_file, announce):
     from distributed import Scheduler
 
     protocol = "tls" if security is not None else "tcp"
+    # Dask serves HTTP diagnostics even without the dashboard, outside TLS: keep it on loopback.
     scheduler = Scheduler(host=f"{protocol}://{host}", port=port, security=security,
-                          dashboard=dashboard, dashboard_address="127.0.0.1:8787" if dashboard else None)
+                          dashboard=dashboard, dashboard_address="127.0.0.1:8787" if dashboard else "127.0.0.1:0")
     async with scheduler:
         announce(f"scheduler listening at {scheduler.address}")
         if dashboard and "dashboard" in scheduler.services:
@@ -48,9 +49,9 @@ def run_worker(scheduler_address: str, nthreads: int = 1, memory_limit: str | in
 async def _worker(scheduler_address, nthreads, memory_limit, security, name, announce):
     from distributed import Worker
 
+    loopback = scheduler_address.split("://")[-1].startswith(("127.", "localhost", "[::1]"))
     worker = Worker(scheduler_address, nthreads=nthreads, memory_limit=memory_limit, security=security,
-                    name=name, host="127.0.0.1" if scheduler_address.split("://")[-1].startswith("127.")
-                    else None)
+                    name=name, host="127.0.0.1" if loopback else None, dashboard_address="127.0.0.1:0")
     async with worker:
         announce(f"worker {worker.address} joined {scheduler_address}")
         await _until_stopped(worker)

@@ -85,11 +85,26 @@ class OnDemandFarm:
             self._context = self._runner = None
 
     def __call__(self, function, jobs, on_done=None) -> list:
+        return self._for(jobs)(function, jobs, on_done)
+
+    def keep(self, function, jobs, on_done=None) -> list:
+        return self._for(jobs).keep(function, jobs, on_done)
+
+    def fetch(self, handles) -> list:
+        from ..core.bake import run_here
+
+        return (self._runner or run_here).fetch(handles)
+
+    def release(self, handles) -> None:
+        from ..core.bake import run_here
+
+        (self._runner or run_here).release(handles)
+
+    def _for(self, jobs):
+        """The farm once a stage is big enough (started then, kept after), else this process."""
         from ..core.bake import run_here
 
         if self._runner is None and (self.always or len(jobs) >= FARM_MIN_JOBS):
             self._context = farm_runner(**self.options)
             self._runner = self._context.__enter__()
-        if self._runner is None:
-            return run_here(function, jobs, on_done)
-        return self._runner(function, jobs, on_done)
+        return self._runner or run_here

@@ -1,0 +1,126 @@
+"""The form-factor matrix as row blocks that stay where they were computed.
+
+A runner keeps each block where its job ran (an array here, a Dask future on a farm);
+products with radiosity vectors run next to the blocks, so only (n, 3) vectors travel.
+Every product is taken block by block, with the same boundaries whatever runs it, so
+the bits do not depend on where or how many.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from .formfactors import FormFactorBlock, assemble
+
+
+def one_blas_thread(job):
+    """Run a job with one BLAS thread, here as on every worker: LAPACK's results depend
+    on its thread count, and a bake's bits must not."""
+    @functools.wraps(job)  # keeps the job's qualified name, so it pickles by reference
+    def limited(*args):
+        with threadpool_limits(limits=1, user_api="blas"):
+            return job(*args)
+    return limited
+
+
+@one_blas_thread
+def block_product(block: FormFactorBlock, vectors: np.ndarray) -> np.ndarray:
+    """Job: rows of F·X for one block, (r, 3) float64."""
+    return block.matrix.astype(np.float64) @ vectors
+
+
+def block_summary(block: FormFactorBlock) -> tuple[int, int, np.ndarray, int]:
+    """Job: what the client needs of a block without its matrix: rows, escape, rays."""
+    return block.start, block.stop, block.escape, block.rays
+
+
+def block_rows(block: FormFactorBlock) -> np.ndarray:
+    """Job: the block's matrix, (r, n) float32 (to stream into the cache file)."""
+    return block.matrix
+
+
+@one_blas_thread
+def solve_on_one_worker(method: str, rho: np.ndarray, emitted: np.ndarray, areas: np.ndarray,
+                        tolerance: float, *blocks: FormFactorBlock):
+    """Job: the whole system where the blocks meet (sequential solvers need all of F)."""
+    from . import solvers
+
+    return solvers.solve(method, assemble(blocks, len(rho))[0], rho, emitted, areas, tolerance)
+
+
+@one_blas_thread
+def solve_band_lu(rho: np.ndarray, emitted: np.ndarray, *blocks: FormFactorBlock) -> np.ndarray:
+    """Job: one colour band by LU, (n,) float64 (the paper's one job per band)."""
+    F = assemble(blocks, len(rho))[0].astype(np.float64)
+    system = -rho[:, None] * F
+    system[np.diag_indices(len(rho))] += 1.0
+    return np.linalg.solve(system, emitted)
+
+
+@dataclass
+class BlockMatrix:
+    """F held as row-block handles by a runner.
+
+    Attributes
+    ----------
+    run : the runner holding the blocks (``keep``, ``fetch``, ``release``, and calls)
+    handles : one per block, in row order
+    size : n, the number of patches
+    """
+
+    run: object
+    handles: list
+    size: int
+
+    def product(self, vectors: np.ndarray) -> np.ndarray:
+        """F·X for X (n, 3), block by block next to the blocks; (n, 3) float64."""
+        rows = self.run(block_product, [(handle, vectors) for handle in self.handles])
+        return np.concatenate(rows, axis=0) if rows else np.zeros((0, vectors.shape[1]))
+
+    def summaries(self) -> tuple[np.ndarray, int]:
+        """The escape fractions (n,) float32 and the rays cast, gathered without F."""
+        escape = np.zeros(self.size, np.float32)
+        rays = 0
+        for start, stop, part, count in self.run(block_summary, [(h,) for h in self.handles]):
+            escape[start:stop] = part
+            rays += count
+        return escape, rays
+
+    def row_blocks(self):
+        """F's row blocks, fetched one at a time (for streaming into the cache)."""
+        for handle in self.handles:
+            yield self.run.fetch([handle])[0].matrix
+
+    def dense(self) -> np.ndarray:
+        """All of F, (n, n) float32, fetched here (tests, reciprocity, small scenes)."""
+        return assemble(self.run.fetch(self.handles), self.size)[0]
+
+    def release(self) -> None:
+        self.run.release(self.handles)
+        self.handles = []
+
+
+def solve(method: str, matrix: BlockMatrix, rho: np.ndarray, emitted: np.ndarray, areas: np.ndarray,
+          tolerance: float):
+    """Solve B = E + ρ·F·B with F in blocks: Jacobi next to the blocks (only B travels),
+    LU as one job per colour band, the sequential methods as one job where F is gathered."""
+    from . import solvers
+
+    if method not in solvers.METHODS:
+        solvers.solve(method, np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((0, 3)))  # names the valid ones
+    run = matrix.run
+    if method == "jacobi":
+        B, iterations = solvers.jacobi(matrix.product, rho, emitted, tolerance)
+    elif method == "lu":
+        bands = run(solve_band_lu, [(rho[:, band], emitted[:, band], *matrix.handles) for band in range(3)])
+        B, iterations = np.stack(bands, axis=1), 1
+    else:
+        found = run(solve_on_one_worker, [(method, rho, emitted, areas, tolerance, *matrix.handles)])[0]
+        B, iterations = found.radiosity, found.iterations
+    scale = max(float(np.abs(B).max(initial=0.0)), 1e-300)
+    residual = float(np.abs(emitted + rho * matrix.product(B) - B).max(initial=0.0) / scale)
+    return solvers.Solution(B, method, iterations, residual)
