@@ -270,19 +270,25 @@ def _run_certs(args: argparse.Namespace) -> int:
     from .farm.certs import write_farm_certificates
 
     hosts = ["127.0.0.1", "localhost", *args.host]
-    for path in write_farm_certificates(args.folder, hosts=hosts, overwrite=args.overwrite).values():
+    try:
+        written = write_farm_certificates(args.folder, hosts=hosts, overwrite=args.overwrite)
+    except FarmError as error:  # files in the way: the user's to sort out (exit 2)
+        raise GoralError(str(error)) from None
+    for path in written.values():
         print(path)
     return EXIT_OK
 
 
 def _farm_security(role: str, tls_dir, listen: str | None = None):
-    if listen is not None and (tls_dir is not None or listen not in {"127.0.0.1", "localhost", "::1"}):
-        from .farm.security import check_listen_address
-        check_listen_address(listen, tls_dir)
-    if tls_dir is None:
-        return None
-    from .farm.security import security_for
-    return security_for(role, tls_dir)
+    """TLS settings for a farm process; a bad set-up is a usage error (exit 2), not a farm failure."""
+    from .farm.security import check_listen_address, security_for
+
+    try:
+        if listen is not None:
+            check_listen_address(listen, tls_dir)
+        return None if tls_dir is None else security_for(role, tls_dir)
+    except FarmError as error:
+        raise GoralError(str(error)) from None
 
 
 COMMANDS: tuple[Command, ...] = (

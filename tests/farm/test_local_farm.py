@@ -152,3 +152,23 @@ def test_a_slowed_worker_takes_fewer_blocks():
         burner.wait()
     slow_share = blocks.count("local-0") / len(blocks)
     assert len(blocks) >= 100 and slow_share <= 0.4, (slow_share, len(blocks))
+
+
+def test_an_open_scheduler_without_tls_refuses_to_start():
+    done = subprocess.run([sys.executable, "-m", "goral", "scheduler", "--host", "0.0.0.0", "--port", "0"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("goral: error:") and "remote code execution" in last and "--tls-dir" in last
+
+
+def test_farm_certs_command_writes_a_ca_and_three_identities(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "goral", "farm-certs", str(tmp_path / "tls")],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    names = sorted(p.name for p in (tmp_path / "tls").iterdir())
+    assert names == sorted(["ca.pem", "scheduler.pem", "scheduler-key.pem", "worker.pem", "worker-key.pem",
+                            "client.pem", "client-key.pem"])
+    again = subprocess.run([sys.executable, "-m", "goral", "farm-certs", str(tmp_path / "tls")],
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "already exists" in again.stderr
