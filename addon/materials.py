@@ -167,10 +167,12 @@ def _has_pixels(image) -> bool:
 
 
 def image_pixels(image: bpy.types.Image, config_path: str | None) -> np.ndarray:
-    """An image's pixels as linear Rec.709, (h, w, 3) float32, row 0 at the top.
+    """An image's pixels as Goral's texture, (h, w, 3), row 0 at the top.
 
-    Byte images come out of Blender in their own colour space (sRGB, usually); the
-    image's colour space setting is honoured through OpenColorIO.
+    Float and linear images give linear Rec.709 float32. Byte images come out of
+    Blender in their own colour space: sRGB ones stay sRGB-encoded uint8, which the
+    engine interpolates before decoding, as Cycles does; any other colour space is
+    converted to linear float32 through OpenColorIO (Cycles converts those on loading).
     """
     import OpenImageIO as oiio
 
@@ -182,12 +184,8 @@ def image_pixels(image: bpy.types.Image, config_path: str | None) -> np.ndarray:
     if image.is_float or space in {"Linear Rec.709", "Non-Color", "scene_linear"}:
         return rgb  # Blender keeps float images in scene linear already
     if space == "sRGB" or config_path is None:
-        return _srgb_to_linear(rgb)
+        return np.round(np.clip(rgb, 0.0, 1.0) * 255).astype(np.uint8)
     buf = oiio.ImageBuf(oiio.ImageSpec(width, height, 3, oiio.FLOAT))
     buf.set_pixels(oiio.ROI(), rgb)
     converted = oiio.ImageBufAlgo.colorconvert(buf, space, "Linear Rec.709", colorconfig=config_path)
     return converted.get_pixels(oiio.FLOAT).reshape(height, width, 3).astype(np.float32)
-
-
-def _srgb_to_linear(values: np.ndarray) -> np.ndarray:
-    return np.where(values <= 0.04045, values / 12.92, ((values + 0.055) / 1.055) ** 2.4).astype(np.float32)

@@ -80,7 +80,7 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
     """Irradiance π·L·F(point → emitter) from one-sided area emitters, times visibility.
 
     Visibility is the share of ``shadow_rays`` rays to stratified points of the
-    emitter that arrive unblocked.
+    emitter that arrive unblocked, each weighted by its point's share of F.
     """
     total = np.zeros((len(points), 3))
     k = len(points)
@@ -101,9 +101,27 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
             origins = _lifted(points, normals, geometry, lift)[seen]
             sources = np.repeat(origins, per_axis * per_axis, axis=0)
             blocked = geometry.tracer.occluded(sources, targets).reshape(len(seen), -1)
-            value[seen] *= 1.0 - blocked.mean(axis=1)
+            value[seen] *= _weighted_visibility(points[seen], normals[seen], targets.reshape(len(seen), -1, 3),
+                                                normal, blocked)
         total += np.pi * value[:, None] * radiance
     return total
+
+
+def _weighted_visibility(points, normals, targets, emitter_normal, blocked) -> np.ndarray:
+    """Share of F(point → emitter) that arrives unblocked, from shadow rays to ``targets``, (k,).
+
+    Each ray counts by what its end point adds to F (cos·cos/d²). An end point behind the
+    receiver's plane adds nothing, yet its ray always crosses the receiver: counted evenly,
+    such rays darkened every face lit by a light reaching over its plane (a block's front
+    under a light tilted over it lost 10 %, the share of the light behind that plane).
+    Where no ray's end point adds anything, nothing seen blocks the light.
+    """
+    offset = targets - points[:, None]
+    squared = np.maximum(np.einsum("ksd,ksd->ks", offset, offset), 1e-300)
+    weight = (np.maximum(np.einsum("ksd,kd->ks", offset, normals), 0.0)
+              * np.maximum(-offset @ emitter_normal, 0.0) / squared ** 2)
+    total = weight.sum(axis=1)
+    return np.where(total > 0, (weight * ~blocked).sum(axis=1) / np.maximum(total, 1e-300), 1.0)
 
 
 def spread_factor(cos_emission: np.ndarray, spread: float) -> np.ndarray:

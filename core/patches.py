@@ -38,7 +38,7 @@ class Patches:
     corner_nodes : (c,) int64, the front-side node at each scene corner
     uv : (p, 4, 2) float64, texture coordinates of the corners (zero without UVs)
     texture : (p,) int64, the face's albedo texture, -1 for none (rho is then its mean)
-    textures : the scene's textures, (h, w, 3) float32 each
+    textures : the scene's textures, (h, w, 3) float32 linear or uint8 sRGB each (see Scene)
     """
 
     corners: np.ndarray

@@ -116,7 +116,8 @@ class Scene:
     object_id : (f,) int64, which object each face belongs to (for reports)
     uv : (c, 2) float64, texture coordinates of each corner (needed with textures)
     face_texture : (f,) int64, index into ``textures`` of a face's albedo, -1 for none
-    textures : tuple of (h, w, 3) float32 linear images, row 0 at the top, repeating;
+    textures : tuple of (h, w, 3) images, row 0 at the top, repeating: float32 linear, or
+        uint8 sRGB-encoded (decoded after interpolation, as Cycles does);
         a textured face's reflectance is the texture's mean over each patch
     """
 

@@ -1,0 +1,380 @@
+"""Goral's bake against Cycles' render of the same scene: materials, lights, the Cornell box, write-back.
+
+Each scene is built in code (or loaded from sample_scenes), baked with ``python -m goral
+bake`` as a user runs it, and rendered by Cycles through ``cycles_reference`` (no
+denoiser, no clamping, enough diffuse bounces). Pixel statistics are compared over the
+*same* pixels: the Cycles object-index mask, eroded by one pixel so no edge pixel mixes
+two objects, selects pixels in both Cycles' image and Goral's own ``--render`` EXR.
+
+Near-black channels: a channel is compared relative to the larger of its own value and a
+tenth of the object's brightest channel (``FLOOR``), so a red wall's blue channel is held
+to 5 % of a tenth of its red, not to 5 % of almost nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import bpy
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+from mathutils import Vector
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # importlib mode: find the helpers
+import blends  # noqa: E402
+import cycles_reference as cr  # noqa: E402
+
+FLOOR = 0.1            # near-black channels are compared relative to FLOOR × the brightest one
+WIDTH, HEIGHT = 64, 48  # the room's view: ~300 block pixels, ~900 floor pixels after erosion
+GORAL = ["--patch-size", "0.125", "--form-factors", "hemisphere", "--aa", "4"]  # 1472 patches
+
+
+# --------------------------------------------------------------------------- helpers
+
+def principled(name, base, emission=(1.0, 1.0, 1.0), strength=0.0):
+    """Principled BSDF that Cycles renders as Lambert: roughness 1, specular IOR level 0."""
+    mat = blends.material(name, base, emission, strength)
+    node = mat.node_tree.nodes["Principled BSDF"]
+    node.inputs["Roughness"].default_value = 1.0
+    node.inputs["Specular IOR Level"].default_value = 0.0
+    return mat
+
+
+def shader_material(name, build):
+    """A material whose output is fed by ``build(tree)`` (which returns the shader socket)."""
+    mat = bpy.data.materials.new(name)
+    tree = mat.node_tree
+    tree.nodes.remove(tree.nodes["Principled BSDF"])
+    tree.links.new(build(tree), tree.nodes["Material Output"].inputs["Surface"])
+    return mat
+
+
+def diffuse_node(tree, colour):
+    node = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    node.inputs["Color"].default_value = (*colour, 1.0)
+    node.inputs["Roughness"].default_value = 0.0          # Lambert, not Oren–Nayar
+    return node.outputs["BSDF"]
+
+
+def emission_node(tree, colour, strength):
+    node = tree.nodes.new("ShaderNodeEmission")
+    node.inputs["Color"].default_value = (*colour, 1.0)
+    node.inputs["Strength"].default_value = strength
+    return node.outputs["Emission"]
+
+
+def aim(obj, eye, target):
+    """Put ``obj`` at ``eye`` with its -Z towards ``target`` and +Y up (cameras, spots, areas, suns)."""
+    eye = Vector(eye)
+    obj.location = eye
+    obj.rotation_euler = (Vector(target) - eye).to_track_quat("-Z", "Y").to_euler()
+
+
+def lamp(scene, kind, energy, eye, target=(0.0, 0.0, 0.0), **settings):
+    data = bpy.data.lights.new(kind.title(), kind)
+    data.energy = energy
+    for key, value in settings.items():
+        setattr(data, key, value)
+    obj = bpy.data.objects.new(kind.title(), data)
+    obj.visible_camera = False           # Goral's render never shows lights; keep Cycles' the same
+    scene.collection.objects.link(obj)
+    aim(obj, eye, target)
+    return obj
+
+
+def read_exr(path) -> np.ndarray:
+    image = oiio.ImageInput.open(str(path))
+    spec = image.spec()
+    pixels = np.asarray(image.read_image(format="float"), np.float32).reshape(spec.height, spec.width, -1)
+    image.close()
+    return pixels[..., :3]
+
+
+def relative_error(goral, cycles) -> np.ndarray:
+    """Per-channel |goral − cycles| relative to max(cycles, FLOOR × brightest channel)."""
+    goral, cycles = np.asarray(goral, float), np.asarray(cycles, float)
+    return np.abs(goral - cycles) / np.maximum(cycles, FLOOR * cycles.max())
+
+
+def table(rows) -> str:
+    """Goral vs Cycles per object, for failure messages and -s runs."""
+    lines = [f"{'object':<12} {'Cycles':>26} {'Goral':>26} {'diff %':>20} {'report (area mean)':>26}"]
+    for name, cycles, goral, extra in rows:
+        diff = 100 * (np.asarray(goral) / np.maximum(np.asarray(cycles), 1e-12) - 1)
+        fmt = lambda v: " ".join(f"{x:8.4f}" for x in v)  # noqa: E731
+        lines.append(f"{name:<12} {fmt(cycles):>26} {fmt(goral):>26} "
+                     f"{' '.join(f'{d:+6.2f}' for d in diff):>20} {fmt(extra) if extra else '':>26}")
+    return "\n".join(lines)
+
+
+def bake_and_render(tmp_path, source: Path, resolution, flags, cache: Path):
+    """Goral's bake and render of ``source``; returns (report, Goral image, baked .blend)."""
+    baked, image, report = tmp_path / "baked.blend", tmp_path / "goral.exr", tmp_path / "report.json"
+    done = blends.bake(source, "-o", baked, "--render", image, "--resolution", "x".join(map(str, resolution)),
+                       "--report", report, "--cache", cache, "--quiet", *flags)
+    assert done.returncode == 0, done.stderr
+    return blends.report(report), read_exr(image), baked
+
+
+def cycles_passes(source: Path, resolution, samples: int, bounces: int = cr.DEFAULT_BOUNCES) -> dict:
+    bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
+    scene = cr.configure_reference(bpy.context.scene, samples=samples, resolution=resolution, bounces=bounces)
+    return cr.render_passes(scene)
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    """One form-factor cache for the module: most scenes share the room's geometry."""
+    return tmp_path_factory.mktemp("form_factors")
+
+
+# --------------------------------------------------------------- 1. materials and lights
+# The room: a floor, a back wall and a red left wall around a 0.5 m block, seen from the
+# front; open to the world on two sides, so Cycles' paths end quickly. Each material set-up
+# is on the block (the texture on the floor) under the radius-0 point lamp; each light
+# lights the room of Principled greys alone. Measured with bpy 5.0.1: Goral is 0–2.5 %
+# below Cycles on every object (the spot's dim back wall +2.6 %), which is patch size: at
+# 6.25 cm patches the point-lit block's −2.3 % becomes −0.5 % and the floor's −1 % −0.15 %.
+# The report's area-weighted mean is printed beside the pixel means but not compared: it
+# weights every front patch alike, seen or not (the block's bottom and back, the floor
+# under it), where the pixels weight what the camera sees by its projected size; test 3
+# compares it where the two weightings agree.
+
+def room(subject=None, floor=None) -> bpy.types.Scene:
+    """``subject`` and ``floor`` make the block's and the floor's materials (after the reset)."""
+    scene = blends.empty_scene()
+    grey = principled("Room", (0.7, 0.7, 0.7))
+    floor = blends.mesh_object(scene, "Floor", [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [(0, 1, 2, 3)],
+                               floor() if floor else grey)
+    floor.data.uv_layers.new(name="UVMap").uv.foreach_set("vector", np.float32([0, 0, 1, 0, 1, 1, 0, 1]))
+    blends.mesh_object(scene, "Back Wall", [(-1, 1, 0), (1, 1, 0), (1, 1, 1.5), (-1, 1, 1.5)], [(0, 1, 2, 3)],
+                       grey)
+    blends.mesh_object(scene, "Left Wall", [(-1, -1, 0), (-1, 1, 0), (-1, 1, 1.5), (-1, -1, 1.5)],
+                       [(0, 1, 2, 3)], principled("Red", (0.7, 0.15, 0.1)))
+    h = 0.25
+    corners = [(x, y, z) for z in (0, 2 * h) for y in (-h, h) for x in (-h, h)]
+    blends.mesh_object(scene, "Block", [(0.25 + x, 0.2 + y, z) for x, y, z in corners],
+                       [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)],
+                       subject() if subject else principled("Blue", (0.2, 0.5, 0.8)))
+    aim(blends.camera(scene), (0.6, -3.0, 1.6), (0.0, 0.1, 0.5))
+    blends.world(scene)
+    return scene
+
+
+def point_lamp(scene, **settings):
+    return lamp(scene, "POINT", 150.0, (-0.3, -0.4, 1.3), **settings)
+
+
+def checker(size=64, tiles=8) -> bpy.types.Image:
+    """An sRGB byte checker of two colours, packed into the file.
+
+    Eight texels a tile: Cycles blends the texels at a tile's edge in sRGB and decodes after,
+    which makes this checker's red 6 % darker than its texels' linear mean (Goral's lookup
+    now does the same; converting first, it came out +4.8 % on the floor).
+    """
+    ij = np.indices((size, size)) // (size // tiles)
+    odd = ((ij[0] + ij[1]) % 2).astype(bool)
+    rgb = np.where(odd[..., None], np.float32([0.9, 0.8, 0.3]), np.float32([0.2, 0.35, 0.6]))
+    image = bpy.data.images.new("Checker", size, size)
+    image.colorspace_settings.name = "sRGB"
+    image.pixels.foreach_set(np.concatenate([rgb, np.ones((size, size, 1), np.float32)], -1).ravel())
+    image.pack()
+    return image
+
+
+def textured_floor() -> bpy.types.Material:
+    mat = principled("Tiles", (0.8, 0.8, 0.8))
+    texture = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    texture.image = checker()
+    mat.node_tree.links.new(texture.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    return mat
+
+
+MATERIALS = {
+    "principled base colour": lambda: room(lambda: principled("Blue", (0.2, 0.5, 0.8))),
+    "diffuse bsdf": lambda: room(lambda: shader_material("Diffuse", lambda t: diffuse_node(t, (0.8, 0.45, 0.2)))),
+    "emission shader": lambda: room(lambda: shader_material("Glow", lambda t: emission_node(t, (1, 0.6, 0.2), 2.0))),
+    "mix shader": lambda: room(lambda: shader_material("Mix", _mix)),
+    "principled emission": lambda: room(lambda: principled("Glowing", (0.5, 0.5, 0.5), (1.0, 0.5, 0.25), 1.5)),
+    "image texture": lambda: room(floor=textured_floor),
+}
+
+
+def _mix(tree):
+    mix = tree.nodes.new("ShaderNodeMixShader")
+    mix.inputs["Fac"].default_value = 0.3
+    tree.links.new(diffuse_node(tree, (0.2, 0.5, 0.8)), mix.inputs[1])
+    tree.links.new(emission_node(tree, (1.0, 0.7, 0.3), 2.0), mix.inputs[2])
+    return mix.outputs["Shader"]
+
+
+LIGHTS = {
+    "point": lambda s: point_lamp(s, shadow_soft_size=0.0, use_soft_falloff=False),
+    "point radius soft falloff": lambda s: point_lamp(s, shadow_soft_size=0.25, use_soft_falloff=True),
+    "spot cone blend": lambda s: lamp(s, "SPOT", 300.0, (-0.4, -0.6, 1.6), (0.1, 0.2, 0.0), spot_size=math.radians(50),
+                                      spot_blend=0.4, shadow_soft_size=0.0),
+    "sun": lambda s: lamp(s, "SUN", 2.5, (-1.0, -0.6, 1.2)),
+    "area square": lambda s: lamp(s, "AREA", 120.0, (-0.2, -0.3, 1.4), (0.1, 0.3, 0.0), shape="SQUARE", size=0.7),
+    "area disk": lambda s: lamp(s, "AREA", 120.0, (-0.2, -0.3, 1.4), (0.1, 0.3, 0.0), shape="DISK", size=0.7),
+    "area rectangle": lambda s: lamp(s, "AREA", 120.0, (-0.2, -0.3, 1.4), (0.1, 0.3, 0.0), shape="RECTANGLE",
+                                     size=1.0, size_y=0.3),
+    "area spread 60": lambda s: lamp(s, "AREA", 120.0, (-0.2, -0.3, 1.4), (0.1, 0.3, 0.0), shape="SQUARE", size=0.7,
+                                     spread=math.radians(60)),
+    "area unnormalized exposure": lambda s: lamp(s, "AREA", 100.0, (-0.2, -0.3, 1.4), (0.1, 0.3, 0.0),
+                                                 shape="RECTANGLE", size=1.0, size_y=0.5, normalize=False,
+                                                 exposure=1.0),
+    "world": lambda s: blends.world(s, (0.5, 0.7, 1.0), 1.2),
+}
+
+SETUPS = {**{f"material: {k}": (v, LIGHTS["point"]) for k, v in MATERIALS.items()},
+          **{f"light: {k}": (room, v) for k, v in LIGHTS.items()}}
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_each_material_and_light_matches_cycles_per_object(tmp_path, cache, setup):
+    build, light = SETUPS[setup]
+    scene = build()
+    light(scene)
+    source = blends.save(tmp_path / "scene.blend")
+    report, goral, _ = bake_and_render(tmp_path, source, (WIDTH, HEIGHT), GORAL, cache)
+    passes = cycles_passes(source, (WIDTH, HEIGHT), samples=128)
+    index, names = passes["object_index"], passes["names"]
+    cycles = cr.per_object_mean(passes["radiance"], index, names)
+    ours = cr.per_object_mean(goral, index, names)
+    assert set(cycles) == {"Floor", "Back Wall", "Left Wall", "Block"}       # the camera sees everything
+    rows = [(name, cycles[name], ours[name], report["objects"][name]["mean_radiance"]) for name in cycles]
+    errors = {name: relative_error(ours[name], cycles[name]).max() for name in cycles}
+    assert max(errors.values()) < 0.05, f"{setup}\n{table(rows)}"
+    print(f"\n{setup}\n{table(rows)}")
+
+
+# --------------------------------------------------------------------- 2. the Cornell box
+# 64×64, Goral at 1.75 cm patches (6528) with hemisphere form factors, Cycles at 2048 spp
+# (at 1024 its noise alone moves the median block error from 1.3 % to 2 %). Measured with
+# bpy 5.0.1 over the 60 blocks without the light: median error 1.4 %, 51 of 60 within 5 %,
+# the worst 9.9 %, the image mean −0.9 %.
+# Blocks beyond 5 % are discretisation, each looked at pixel by pixel: the floor in the
+# short block's deep shadow (radiance ~0.01, with the floor's open front edge, where a
+# boundary node is the mean of the patches beside it), the ceiling–wall corner creases
+# (flat faces share no nodes, so a darkening corner is flattened) and the noise of
+# 1024 hemisphere rays per patch; analytic form factors at 2.5 cm patches leave 55 of 60
+# blocks within 5 % but take 100 s. So the test holds the statistics, not every block.
+#
+# The four blocks holding the light's outline are left out. A block mean there is a
+# sub-pixel measurement of an edge between radiance 11 and 0.05 (0.02 px of edge moves it
+# 3 %), and Cycles sees more there than the geometry: the light's material is backface
+# culled, so Goral emits from its lower side only, but Cycles emits from both and, through
+# the 0.1 mm gap between the light and the ceiling, the camera sees the lit ceiling above
+# the light's near edge (Cycles: 6.9 % of the edge's pixel row lit, geometry 4.7 %;
+# rendering the light alone gives the geometric 5 %).
+# Image-border blocks stay in: the box's open front is geometry both renderers draw alike.
+
+CORNELL = ["--patch-size", "0.0175", "--form-factors", "hemisphere", "--aa", "16", "--solver", "gauss_seidel"]
+
+
+def test_the_cornell_box_agrees_with_cycles_on_8x8_block_means(tmp_path, cache):
+    source = tmp_path / "cornell_box.blend"
+    shutil.copy(blends.SAMPLES / "cornell_box.blend", source)
+    report, goral, _ = bake_and_render(tmp_path, source, (64, 64), CORNELL, cache)
+    passes = cycles_passes(source, (64, 64), samples=2048)
+    cycles = passes["radiance"]
+    light = {name: index for index, name in passes["names"].items()}["Ceiling Light"]
+    away = cr.interior_mask(passes["object_index"] != light, True, erode=1)   # no light pixel within 1 px
+    keep = cr.block_means(away.astype(float), 8) == 1
+    ours, theirs = cr.block_means(goral, 8), cr.block_means(cycles, 8)
+    grid = np.array([[relative_error(a, b).max() for a, b in zip(*rows)] for rows in zip(ours, theirs)])
+    error = grid[keep]
+    image = 100 * (goral.mean((0, 1)) / cycles.mean((0, 1)) - 1)
+    summary = (f"{keep.sum()} blocks; median {100 * np.median(error):.2f} %, {np.sum(error < 0.05)} within 5 %, "
+               f"worst {100 * error.max():.1f} %; image mean {np.round(image, 2)} %\n"
+               f"block errors % (the light's four blocks are not held to them):\n{np.round(100 * grid, 1)}")
+    print(f"\nCornell box, {report['patches']} patches: {summary}")
+    assert keep.sum() == 60                                  # the light's outline spans 4 blocks
+    np.testing.assert_allclose(goral.mean((0, 1)), cycles.mean((0, 1)), rtol=0.02, err_msg=summary)
+    assert np.median(error) < 0.025, summary
+    assert np.mean(error < 0.05) >= 0.8, summary             # 48 of 60
+    assert error.max() < 0.15, summary
+
+
+# ------------------------------------------------------------ 3. the baked colours in Cycles
+# The attribute lives on the user's mesh corners, so a quad floor would carry only 4 values:
+# here every face is one patch (faces of 10 cm, patches of at most 10.1 cm). The floor and
+# wall are flat shaded, so each face is its own surface and its corners carry its patch's
+# radiance; the sphere is smooth, so its corners carry node averages that Cycles, like
+# Goral's render, interpolates across each triangle. An orthographic camera 45° above the
+# floor sees floor and wall face-on but foreshortened alike, each pixel covering the same
+# area: summed over an object rendered alone, the pixels give its area-weighted mean, the
+# report's number. That holds for the flat objects; for all three the Cycles pixels are
+# also compared with Goral's own render over the same (eroded) pixels.
+
+EDGE = 0.1
+VIEW = (0.0, math.cos(math.pi / 4), -math.sin(math.pi / 4))   # the camera's forward direction
+ORTHO_SCALE, SIDE = 1.8, 64
+
+
+def grid(scene, name, origin, along, up, cuts, mat):
+    """A flat-shaded grid of cuts[0] × cuts[1] square faces of EDGE metres from ``origin``."""
+    origin, along, up = (np.asarray(v, float) for v in (origin, along, up))
+    i, j = np.meshgrid(np.arange(cuts[0] + 1), np.arange(cuts[1] + 1), indexing="xy")
+    vertices = origin + EDGE * (i.reshape(-1, 1) * along + j.reshape(-1, 1) * up)
+    row = cuts[0] + 1
+    faces = [(b * row + a, b * row + a + 1, (b + 1) * row + a + 1, (b + 1) * row + a)
+             for b in range(cuts[1]) for a in range(cuts[0])]
+    return blends.mesh_object(scene, name, vertices, faces, mat)
+
+
+def baked_scene(tmp_path) -> Path:
+    scene = blends.empty_scene()
+    grey, blue = principled("Grey", (0.7, 0.7, 0.7)), principled("Blue", (0.2, 0.4, 0.8))
+    grid(scene, "Floor", (-0.8, -0.8, 0.0), (1, 0, 0), (0, 1, 0), (16, 16), grey)       # normal +z
+    grid(scene, "Wall", (-0.8, 0.8, 0.0), (1, 0, 0), (0, 0, 1), (16, 8), principled("Red", (0.7, 0.2, 0.1)))
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8, radius=0.25, location=(0.2, 0.0, 0.25))
+    sphere = bpy.context.object
+    sphere.name = "Sphere"
+    sphere.data.materials.append(blue)
+    sphere.data.shade_smooth()
+    lamp(scene, "POINT", 80.0, (-0.4, -0.5, 1.0), shadow_soft_size=0.0, use_soft_falloff=False)
+    lamp(scene, "AREA", 60.0, (0.5, -0.3, 1.2), (0.0, 0.3, 0.0), shape="SQUARE", size=0.5)
+    target = np.array([0.0, 0.2, 0.2])                              # floor and wall 2 px inside the frame
+    camera = blends.camera(scene, ortho_scale=ORTHO_SCALE)
+    aim(camera, target - 3 * np.array(VIEW), target)
+    scene.render.resolution_x = scene.render.resolution_y = SIDE
+    blends.world(scene)
+    return blends.save(tmp_path / "baked_scene.blend")
+
+
+def test_the_baked_colours_rendered_as_emission_reproduce_the_report(tmp_path, cache):
+    source = baked_scene(tmp_path)
+    report, goral, baked = bake_and_render(tmp_path, source, (SIDE, SIDE), [
+        "--patch-size", "0.101", "--form-factors", "hemisphere", "--aa", "4"], cache)
+    assert report["patches"] == 2 * (16 * 16 + 16 * 8 + 16 * 8)     # one patch per face and side
+    bpy.ops.wm.open_mainfile(filepath=str(baked), load_ui=False)
+    scene = cr.configure_reference(bpy.context.scene, samples=64, resolution=SIDE, bounces=0)
+    with cr.emission_override(scene):
+        passes = cr.render_passes(scene)
+        alone = {}
+        for name in ("Floor", "Wall"):
+            for obj in scene.objects:
+                obj.hide_render = obj.type == "MESH" and obj.name != name
+            alone[name] = cr.render_passes(scene)["radiance"]
+    cycles = cr.per_object_mean(passes["radiance"], passes["object_index"], passes["names"])
+    ours = cr.per_object_mean(goral, passes["object_index"], passes["names"])
+    rows = [(name, cycles[name], ours[name], report["objects"][name]["mean_radiance"]) for name in cycles]
+    print(f"\nbaked colours in Cycles (pixel means) vs Goral's render\n{table(rows)}")
+    for name in ("Floor", "Wall", "Sphere"):
+        np.testing.assert_allclose(cycles[name], ours[name], rtol=0.02, err_msg=table(rows))
+
+    pixel_area = (ORTHO_SCALE / SIDE) ** 2
+    for name, area, normal in (("Floor", 1.6 * 1.6, (0, 0, 1)), ("Wall", 1.6 * 0.8, (0, -1, 0))):
+        assert report["objects"][name]["area_m2"] == pytest.approx(area, rel=1e-6)
+        projected = area * abs(np.dot(normal, VIEW))
+        border = np.concatenate([alone[name][[0, -1]].reshape(-1, 3), alone[name][:, [0, -1]].reshape(-1, 3)])
+        assert not border.any(), f"{name} reaches the edge of the frame"   # all of it is in the sum
+        mean = alone[name].sum(axis=(0, 1), dtype=np.float64) * pixel_area / projected
+        print(f"{name}: area mean from the Cycles pixels {np.round(mean, 4)}, report "
+              f"{np.round(report['objects'][name]['mean_radiance'], 4)}")
+        np.testing.assert_allclose(mean, report["objects"][name]["mean_radiance"], rtol=0.02)
