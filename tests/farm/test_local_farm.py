@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -172,3 +173,61 @@ def test_farm_certs_command_writes_a_ca_and_three_identities(tmp_path):
     again = subprocess.run([sys.executable, "-m", "goral", "farm-certs", str(tmp_path / "tls")],
                            capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "already exists" in again.stderr
+
+
+def no_editable(script: str) -> str:
+    """A Python snippet run without this checkout's editable install of goral."""
+    return ("import sys; sys.meta_path = [f for f in sys.meta_path "
+            "if 'editable' not in getattr(f, '__module__', '')]\n" + script)
+
+
+def test_a_worker_running_other_goral_code_is_refused(tmp_path):
+    import shutil
+
+    stale = tmp_path / "stale" / "goral"
+    shutil.copytree(Path(__file__).resolve().parents[2], stale,
+                    ignore=shutil.ignore_patterns(".venv", ".git", "out", "tests", "sample_scenes", "bench"))
+    with open(stale / "core" / "errors.py", "a") as source:
+        source.write("\n# an older build of Goral\n")
+    with LocalFarm(workers=1) as farm:
+        script = no_editable(f"sys.path.insert(0, {str(stale.parent)!r})\n"
+                             "from goral.farm.services import run_worker\n"
+                             f"run_worker({farm.address!r}, name='stale')")
+        worker = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.DEVNULL)
+        try:
+            from distributed import Client
+            with Client(farm.address, set_as_default=False) as client:
+                client.wait_for_workers(2, timeout=60)
+            with pytest.raises(FarmError, match=r"worker tcp://127\.0\.0\.1:\d+ runs Goral 0\.1\.0 \(code "):
+                with farm_runner(scheduler=farm.address):
+                    pass
+        finally:
+            worker.terminate()
+            worker.wait(timeout=30)
+
+
+def test_a_client_that_dies_leaves_nothing_on_the_workers():
+    from distributed import Client
+
+    with LocalFarm(workers=2) as farm:
+        script = ("from goral.core.bake import bake, BakeSettings\n"
+                  "from goral.core.formfactors import FormFactorSettings\n"
+                  "from goral.core.samples import cornell_box\n"
+                  "from goral.farm.session import farm_runner\n"
+                  "import os, signal\n"
+                  f"with farm_runner(scheduler={farm.address!r}) as run:\n"
+                  "    def die(stage, done, total):\n"
+                  "        if stage == 'form_factors' and done == 3:\n"
+                  "            os.kill(os.getpid(), signal.SIGKILL)\n"
+                  "    bake(cornell_box(), BakeSettings(patch_size=0.06, "
+                  "form_factors=FormFactorSettings(block_rows=16)), run=run, progress=die)\n")
+        client_process = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=300)
+        assert client_process.returncode == -signal.SIGKILL
+        with Client(farm.address, set_as_default=False) as client:
+            held = None
+            for _ in range(100):
+                held = client.run(lambda dask_worker: len(dask_worker.data))
+                if not any(held.values()):
+                    break
+                time.sleep(0.1)
+            assert not any(held.values()), held
