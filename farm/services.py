@@ -32,8 +32,8 @@ async def _scheduler(host, port, security, dashboard, address_file, announce):
                           dashboard=dashboard, dashboard_address="127.0.0.1:8787" if dashboard else "127.0.0.1:0")
     async with scheduler:
         announce(f"scheduler listening at {scheduler.address}")
-        if dashboard and "dashboard" in scheduler.services:
-            announce(f"dashboard at http://127.0.0.1:{scheduler.services['dashboard'].port}/status")
+        if dashboard:
+            announce(_dashboard_address(scheduler))
         if address_file is not None:
             _write_atomically(address_file, scheduler.address)
         await _until_stopped(scheduler)
@@ -55,6 +55,15 @@ async def _worker(scheduler_address, nthreads, memory_limit, security, name, ann
     async with worker:
         announce(f"worker {worker.address} joined {scheduler_address}")
         await _until_stopped(worker)
+
+
+def _dashboard_address(scheduler) -> str:
+    import importlib.util
+
+    if importlib.util.find_spec("bokeh") is None:
+        return "no dashboard: it needs the bokeh package (.venv/bin/python -m pip install bokeh)"
+    server = scheduler.http_server
+    return f"dashboard at http://127.0.0.1:{server.port}/status" if server else "no dashboard: it did not start"
 
 
 async def _until_stopped(server) -> None:
