@@ -20,6 +20,7 @@ class Surface:
     texture: bpy.types.Image | None = None
     uv_map: str = ""          # "" means the mesh's active render UV map
     fallback: bool = False    # the node setup was not understood
+    not_diffuse: bool = False  # metallic or transmissive: baked as if it were diffuse
     two_sided: bool = True    # Backface Culling on: the back is not a surface (a room's outside)
 
 
@@ -29,6 +30,7 @@ class MaterialReader:
 
     cache: dict = field(default_factory=dict)
     fallbacks: set = field(default_factory=set)
+    not_diffuse: set = field(default_factory=set)
     missing_images: set = field(default_factory=set)
 
     def read(self, material: bpy.types.Material | None) -> Surface:
@@ -39,6 +41,8 @@ class MaterialReader:
             surface.two_sided = not material.use_backface_culling
             if surface.fallback:
                 self.fallbacks.add(material.name)
+            if surface.not_diffuse:
+                self.not_diffuse.add(material.name)
             if surface.texture is not None and not _has_pixels(surface.texture):
                 self.missing_images.add(f"{surface.texture.name} (material {material.name})")
                 surface.texture = None
@@ -47,6 +51,9 @@ class MaterialReader:
 
     def warnings(self) -> list[str]:
         found = []
+        if self.not_diffuse:
+            found.append("metallic or transmissive materials are baked as diffuse with their base "
+                         f"colour (radiosity is diffuse only): {', '.join(sorted(self.not_diffuse))}")
         if self.fallbacks:
             found.append("materials with node set-ups Goral does not read, baked with their base "
                          f"colour (or grey): {', '.join(sorted(self.fallbacks))}")
@@ -78,7 +85,8 @@ def _read_shader(node) -> Surface | None:
         rho, texture, uv_map = _colour_input(node.inputs["Base Color"])
         emission = _scaled(_plain_colour(node.inputs["Emission Color"]),
                            _plain_value(node.inputs["Emission Strength"]))
-        return Surface(rho, emission, texture, uv_map)
+        glossy = any(_value_or_linked(node.inputs[name]) > 0 for name in ("Metallic", "Transmission Weight"))
+        return Surface(rho, emission, texture, uv_map, not_diffuse=glossy)
     if kind == "ShaderNodeBsdfDiffuse":
         rho, texture, uv_map = _colour_input(node.inputs["Color"])
         return Surface(rho, BLACK, texture, uv_map)
@@ -97,7 +105,7 @@ def _read_shader(node) -> Surface | None:
             return None  # a texture blended with another shader: not one albedo image
         return Surface(_mix(a.rho, b.rho, fac), _mix(a.emission, b.emission, fac),
                        texture if (fac < 1 and a.texture) or (fac > 0 and b.texture) else None,
-                       a.uv_map or b.uv_map)
+                       a.uv_map or b.uv_map, not_diffuse=a.not_diffuse or b.not_diffuse)
     return None
 
 
@@ -121,6 +129,11 @@ def _plain_colour(socket) -> tuple:
     if socket.is_linked:
         raise _Unreadable
     return tuple(socket.default_value[:3])
+
+
+def _value_or_linked(socket) -> float:
+    """A value socket's number; a linked one counts as non-zero (something drives it)."""
+    return 1.0 if socket.is_linked else float(socket.default_value)
 
 
 def _plain_value(socket) -> float:

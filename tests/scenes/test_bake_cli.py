@@ -288,3 +288,16 @@ def test_cache_command_shows_and_clears(tmp_path, furnace):
     cleared = run("--clear")
     assert cleared.returncode == 0 and "removed 1" in cleared.stdout
     assert "entries: 0" in run("--info").stdout
+
+
+def test_metallic_materials_are_named_in_one_warning(tmp_path):
+    scene = blends.empty_scene()
+    chrome = blends.material("Chrome", base=(0.9, 0.9, 0.9))
+    chrome.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    blends.plane(scene, "Mirror", mat=chrome)
+    blends.plane(scene, "Floor", z=-1.0, mat=blends.material("Grey"))
+    blends.world(scene, (1.0, 1.0, 1.0), 1.0)
+    done = blends.bake(blends.save(tmp_path / "chrome.blend"), "--quality", "draft", "--no-cache")
+    assert done.returncode == 0, done.stderr
+    warnings = [line for line in done.stderr.splitlines() if line.startswith("goral: warning:")]
+    assert len(warnings) == 1 and "Chrome" in warnings[0] and "Grey" not in warnings[0]
