@@ -10,7 +10,9 @@ from .geometry import PatchGeometry
 from .patches import BACK_ORDER_QUAD, BACK_ORDER_TRIANGLE
 from .sampling import job_rng
 
-TILE = 64  # pixels per tile edge; tiles are the render's jobs
+# Pixels per tile edge; tiles are the render's jobs. A 64-pixel tile took ~2 ms, less
+# than a farm's per-job cost (bench/farm.py), so tiles are large: 72 for 1152×900.
+TILE = 128
 
 
 def tiles(camera: Camera, size: int = TILE) -> list[tuple[int, int, int, int]]:

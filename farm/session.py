@@ -60,9 +60,13 @@ def _connect(address: str, tls_dir: Path | None, timeout: float):
                         "python -m goral scheduler runs there, and --tls-dir") from None
 
 
-# Below this many jobs in a stage, starting workers costs more than it saves (a local
-# farm takes ~1.4 s to start here; a 64-row form-factor block of a Cornell box ~0.3 s).
-FARM_MIN_JOBS = 16
+# Form-factor blocks a bake needs before a local farm pays for its start-up (~1 s to
+# start and tear down here; bench/farm.py measured the break-even near 700 patches,
+# i.e. about 11 blocks of 64 rows). Other stages' jobs are cheap (render tiles take
+# milliseconds, less than Dask's per-job cost), so they go to a farm only when one was
+# asked for, or when their inputs already live on its workers.
+FARM_MIN_JOBS = 12
+HEAVY_JOBS = {"compute_block"}
 
 
 class OnDemandFarm:
@@ -85,10 +89,10 @@ class OnDemandFarm:
             self._context = self._runner = None
 
     def __call__(self, function, jobs, on_done=None) -> list:
-        return self._for(jobs)(function, jobs, on_done)
+        return self._for(function, jobs)(function, jobs, on_done)
 
     def keep(self, function, jobs, on_done=None) -> list:
-        return self._for(jobs).keep(function, jobs, on_done)
+        return self._for(function, jobs).keep(function, jobs, on_done)
 
     def fetch(self, handles) -> list:
         from ..core.bake import run_here
@@ -100,11 +104,18 @@ class OnDemandFarm:
 
         (self._runner or run_here).release(handles)
 
-    def _for(self, jobs):
-        """The farm once a stage is big enough (started then, kept after), else this process."""
+    def _for(self, function, jobs):
+        """The farm for heavy stages big enough to pay for it, and for jobs whose inputs
+        it holds; this process for the rest."""
+        from distributed import Future
+
         from ..core.bake import run_here
 
-        if self._runner is None and (self.always or len(jobs) >= FARM_MIN_JOBS):
+        heavy = getattr(function, "__name__", "") in HEAVY_JOBS
+        if self._runner is None and (self.always or (heavy and len(jobs) >= FARM_MIN_JOBS)):
             self._context = farm_runner(**self.options)
             self._runner = self._context.__enter__()
-        return self._runner or run_here
+        if self._runner is None:
+            return run_here
+        held = any(isinstance(value, Future) for job in jobs for value in job)
+        return self._runner if self.always or heavy or held else run_here

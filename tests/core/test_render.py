@@ -110,12 +110,12 @@ def test_near_clip_hides_what_is_closer():
 
 
 def test_tiles_cover_the_image_once_and_renders_repeat_exactly():
-    camera = looking_down(resolution_x=150, resolution_y=70)
+    camera = looking_down(resolution_x=300, resolution_y=140)
     tiles = render.tiles(camera)
-    covered = np.zeros((70, 150), int)
+    covered = np.zeros((140, 300), int)
     for x0, y0, x1, y1 in tiles:
         covered[y0:y1, x0:x1] += 1
-    assert np.all(covered == 1) and len(tiles) == 3 * 2
+    assert np.all(covered == 1) and len(tiles) == 3 * 2   # 128-pixel tiles
     geometry = geometry_of([SQUARE])
     values = np.repeat(geometry.patches.node_positions[:, :1], 3, axis=1)
     first = render.render(geometry, values, np.zeros(3), camera, aa=3, seed=4)
