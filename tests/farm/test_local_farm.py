@@ -54,7 +54,7 @@ def test_a_worker_killed_during_form_factors_changes_nothing(in_process):
         victim = farm.worker_processes()[1]
 
         def kill_once(stage, done, total):
-            if stage == "form_factors" and done == 2 and victim.poll() is None:
+            if stage == "form_factors" and done >= 2 and victim.poll() is None:
                 os.kill(victim.pid, signal.SIGKILL)
 
         result = bake(cornell_box(), SETTINGS, run=run, progress=kill_once)
@@ -217,7 +217,7 @@ def test_a_client_that_dies_leaves_nothing_on_the_workers():
                   "import os, signal\n"
                   f"with farm_runner(scheduler={farm.address!r}) as run:\n"
                   "    def die(stage, done, total):\n"
-                  "        if stage == 'form_factors' and done == 3:\n"
+                  "        if stage == 'form_factors' and done >= 3:\n"
                   "            os.kill(os.getpid(), signal.SIGKILL)\n"
                   "    bake(cornell_box(), BakeSettings(patch_size=0.06, "
                   "form_factors=FormFactorSettings(block_rows=16)), run=run, progress=die)\n")
