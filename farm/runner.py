@@ -55,6 +55,7 @@ class DaskRunner:
         self.client = client
         self.timeout = timeout
         self.bake_id = uuid.uuid4().hex[:12]   # keys of one bake never collide with another's
+        self._calls = 0                         # nor those of two stages, or two bakes, of one runner
         self._scattered: dict[int, object] = {}
 
     def __call__(self, function: Callable, jobs: Sequence[tuple],
@@ -88,6 +89,8 @@ class DaskRunner:
         lets a fast machine take more jobs than a slow or busy one.
         """
         name = getattr(function, "__name__", "job")
+        self._calls += 1
+        prefix = f"goral-{self.bake_id}-{self._calls}-{name}"
         shared = self._shared_positions(jobs)
         waiting = list(enumerate(jobs))[::-1]
         results: list = [None] * len(jobs)
@@ -99,8 +102,9 @@ class DaskRunner:
                 while waiting and len(running) < window:
                     index, job = waiting.pop()
                     args = tuple(self._scatter(v) if i in shared else v for i, v in enumerate(job))
-                    future = self.client.submit(function, *args, key=f"goral-{self.bake_id}-{name}-{index}",
-                                                pure=False, retries=2)
+                    # A key names a result in Dask: reusing one while its future is held would
+                    # hand back the old result, so every call gets keys of its own.
+                    future = self.client.submit(function, *args, key=f"{prefix}-{index}", pure=False, retries=2)
                     running[future] = index
                 done = [future for future in running if future.done()]
                 if not done:

@@ -231,3 +231,17 @@ def test_a_client_that_dies_leaves_nothing_on_the_workers():
                     break
                 time.sleep(0.1)
             assert not any(held.values()), held
+
+
+def test_two_bakes_through_one_runner_stay_apart():
+    # The first bake's blocks are still held when the second runs: its jobs must not be
+    # mistaken for the first's.
+    coarse = BakeSettings(patch_size=0.1, form_factors=FormFactorSettings(block_rows=16, samples=2))
+    finer = BakeSettings(patch_size=0.1, form_factors=FormFactorSettings(block_rows=16, samples=1))
+    with farm_runner(workers=2) as run:
+        first = bake(cornell_box(), coarse, run=run)
+        second = bake(cornell_box(), finer, run=run)
+        F1, F2 = first.form_factors, second.form_factors
+    assert np.array_equal(F1, bake(cornell_box(), coarse).form_factors)
+    assert np.array_equal(F2, bake(cornell_box(), finer).form_factors)
+    assert not np.array_equal(F1, F2)
