@@ -1,0 +1,162 @@
+"""Farm processes for the farm benchmark: clusters of any shape, plain or TLS, and CPU meters.
+
+`goral.farm.local.LocalFarm` starts one shape only (N workers × 1 thread over tcp). The
+benchmark also needs one worker with two threads and a farm over mutual TLS, so it
+starts the same ``python -m goral scheduler`` / ``worker`` commands itself, on loopback.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import psutil
+
+from goral.farm.runner import DaskRunner, check_workers
+from goral.farm.security import security_for
+from goral.farm.services import ONE_THREAD
+
+START_TIMEOUT = 60.0
+
+
+def write_certificates(folder: Path) -> Path:
+    """A farm CA and role certificates in ``folder``, written by the ``farm-certs`` command."""
+    subprocess.run([sys.executable, "-m", "goral", "farm-certs", str(folder)], check=True,
+                   capture_output=True)
+    return folder
+
+
+class Cluster:
+    """A scheduler and ``workers`` worker processes of ``nthreads`` threads on 127.0.0.1.
+
+    Parameters
+    ----------
+    workers, nthreads : the shape
+    tls_dir : certificates from farm-certs: everything speaks tls:// (None: tcp://)
+    """
+
+    def __init__(self, workers: int, nthreads: int = 1, tls_dir: Path | None = None,
+                 memory_limit: str = "4GiB"):
+        self.workers, self.nthreads, self.tls_dir = workers, nthreads, tls_dir
+        self.memory_limit = memory_limit
+        self.processes: list[subprocess.Popen] = []
+        self.client = None
+        self.address: str | None = None
+        self.startup: dict = {}
+        self._folder = tempfile.TemporaryDirectory(prefix="goral-bench-farm-")
+
+    @property
+    def label(self) -> str:
+        protocol = "tls" if self.tls_dir else "tcp"
+        return f"{self.workers} proc × {self.nthreads} thr, {protocol}"
+
+    def __enter__(self) -> Cluster:
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def start(self) -> None:
+        """Start the processes and connect a client; ``startup`` gets the seconds of each step."""
+        from distributed import Client
+
+        folder = Path(self._folder.name)
+        tls = [] if self.tls_dir is None else ["--tls-dir", str(self.tls_dir)]
+        clock = time.perf_counter()
+        address_file = folder / "address"
+        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file),
+                                           *tls], folder / "scheduler.log"))
+        self.address = _wait_for_file(address_file, self.processes[0])
+        scheduler_ready = time.perf_counter()
+        for index in range(self.workers):
+            self.processes.append(self._spawn(
+                ["worker", "--scheduler", self.address, "--nthreads", str(self.nthreads),
+                 "--memory-limit", self.memory_limit, "--name", f"bench-{index}", *tls],
+                folder / f"worker-{index}.log"))
+        security = None if self.tls_dir is None else security_for("client", self.tls_dir)
+        self.client = Client(self.address, security=security, timeout=START_TIMEOUT, set_as_default=False)
+        connected = time.perf_counter()
+        self.client.wait_for_workers(self.workers, timeout=START_TIMEOUT)
+        workers_ready = time.perf_counter()
+        check_workers(self.client)
+        checked = time.perf_counter()
+        self.startup = {"scheduler_ready": scheduler_ready - clock, "client_connected": connected - clock,
+                        "workers_ready": workers_ready - clock, "code_checked": checked - clock}
+
+    def runner(self) -> DaskRunner:
+        """A fresh runner: its own bake id, so no job key of an earlier bake is reused."""
+        return DaskRunner(self.client, timeout=START_TIMEOUT)
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        for process in reversed(self.processes):
+            if process.poll() is None:
+                process.terminate()
+        for process in self.processes:
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        self.processes.clear()
+        self._folder.cleanup()
+
+    def _spawn(self, arguments: list[str], log: Path) -> subprocess.Popen:
+        with open(log, "wb") as output:
+            return subprocess.Popen([sys.executable, "-m", "goral", *arguments], stdout=output,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env={**os.environ, **ONE_THREAD})
+
+
+def farm_pids(client) -> dict[str, int]:
+    """Process ids of a client's scheduler and workers (any farm, however it was started)."""
+    pids = {"scheduler": client.run_on_scheduler(os.getpid)}
+    for address, pid in sorted(client.run(os.getpid).items()):
+        pids[f"worker {address}"] = pid
+    return pids
+
+
+class CpuMeter:
+    """CPU seconds (user + system) used by named processes between start() and stop()."""
+
+    def __init__(self, pids: dict[str, int]):
+        self.processes = {name: psutil.Process(pid) for name, pid in pids.items()}
+        self._start: dict[str, float] = {}
+
+    def _now(self) -> dict[str, float]:
+        now = {}
+        for name, process in self.processes.items():
+            try:
+                times = process.cpu_times()
+                now[name] = times.user + times.system
+            except psutil.NoSuchProcess:
+                now[name] = float("nan")
+        return now
+
+    def start(self) -> None:
+        self._start = self._now()
+
+    def stop(self) -> dict[str, float]:
+        return {name: seconds - self._start[name] for name, seconds in self._now().items()}
+
+
+def _wait_for_file(path: Path, process: subprocess.Popen) -> str:
+    deadline = time.monotonic() + START_TIMEOUT
+    while time.monotonic() < deadline:
+        if path.exists():
+            return path.read_text().strip()
+        if process.poll() is not None:
+            raise RuntimeError(f"the benchmark's scheduler exited at start (code {process.returncode})")
+        time.sleep(0.01)
+    raise RuntimeError(f"the benchmark's scheduler did not start within {START_TIMEOUT:.0f} s")
