@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 from contextlib import contextmanager
 from pathlib import Path
@@ -54,10 +55,24 @@ def _connect(address: str, tls_dir: Path | None, timeout: float):
         from .security import security_for
         security = security_for("client", tls_dir)
     try:
+        # A Client that fails to connect keeps its IO-loop thread running (distributed
+        # 2026.11), one more per failed bake in a long-lived Blender; knocking first on a
+        # loop of our own leaves nothing behind when the scheduler is not there.
+        asyncio.run(_knock(address, security, timeout))
         return Client(address, security=security, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError) as error:
         raise FarmError(f"cannot reach the scheduler at {address} ({error}): check the address, that "
                         "python -m goral scheduler runs there, and --tls-dir") from None
+
+
+async def _knock(address: str, security, timeout: float) -> None:
+    """Open and close one connection to the scheduler, as a client would (TLS included)."""
+    from distributed.comm import connect
+    from distributed.security import Security
+
+    arguments = (security or Security()).get_connection_args("client")
+    comm = await connect(address, timeout=timeout, **arguments)
+    await comm.close()
 
 
 # Form-factor blocks a bake needs before a local farm pays for its start-up (~1 s to

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import os
 import queue
@@ -182,6 +183,23 @@ def farm(spawn, scheduler, farm_dir):
     return address, joined.split()[1], scheduler_process
 
 
+def assert_client_refused(address: str, security: Security | None) -> None:
+    """A Dask client to `address` fails to connect. It runs on an event loop of its own:
+    a synchronous Client that fails keeps its IO-loop thread, and a test run that leaks
+    them can starve the loops of later tests."""
+    async def attempt() -> None:
+        client = Client(address, security=security, timeout=REFUSAL_TIMEOUT, asynchronous=True)
+        try:
+            await client
+        finally:
+            await client.close()
+
+    loops_before = [t for t in threading.enumerate() if t.name == "IO loop"]
+    with pytest.raises(Exception):
+        asyncio.run(attempt())
+    assert [t for t in threading.enumerate() if t.name == "IO loop"] == loops_before
+
+
 def client_security(ca: Path, cert: Path, key: Path) -> Security:
     return Security(
         tls_ca_file=str(ca), tls_client_cert=str(cert), tls_client_key=str(key),
@@ -246,8 +264,7 @@ def test_client_without_certificate_is_refused(scheduler, farm_dir):
         (Security(tls_ca_file=str(farm_dir / "ca.pem"), require_encryption=True), address),
         (None, f"tcp://127.0.0.1:{port}"),
     ]:
-        with pytest.raises(Exception):
-            Client(target, security=security, timeout=REFUSAL_TIMEOUT).close()
+        assert_client_refused(target, security)
     assert process.logged("peer did not return a certificate")
 
 
@@ -258,8 +275,7 @@ def test_client_with_certificate_from_another_ca_is_refused(scheduler, farm_dir,
     # scheduler, so only the scheduler can be the one refusing.
     ca = farm_dir / "ca.pem" if trust == "farm CA" else other_dir / "ca.pem"
     security = client_security(ca, other_dir / "client.pem", other_dir / "client-key.pem")
-    with pytest.raises(Exception):
-        Client(address, security=security, timeout=REFUSAL_TIMEOUT).close()
+    assert_client_refused(address, security)
     if trust == "farm CA":
         assert process.logged("certificate verify failed")
 
