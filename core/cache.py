@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CacheError
-from .formfactors import FormFactorSettings
+from .formfactors import REVISION, FormFactorSettings, rows_per_block
 from .patches import Patches
 
 FORMAT_VERSION = 1
@@ -86,7 +86,7 @@ def cache_key(patches: Patches, settings: FormFactorSettings) -> str:
         expected = (count, 4, 3) if name == "corners" else (count,)
         if np.shape(getattr(patches, name)) != expected:
             raise ValueError(f"patch {name} must be {expected}, got {np.shape(getattr(patches, name))}")
-    digest = hashlib.sha256(f"goral form factors, format {FORMAT_VERSION}\n".encode())
+    digest = hashlib.sha256(f"goral form factors, format {FORMAT_VERSION}, revision {REVISION}\n".encode())
     for name in KEY_ARRAYS:
         array = np.asarray(getattr(patches, name))
         # Little-endian bytes with dtype and shape, so equal arrays give one key anywhere.
@@ -94,6 +94,8 @@ def cache_key(patches: Patches, settings: FormFactorSettings) -> str:
         digest.update(f"{name} {array.dtype.str} {array.shape}\n".encode())
         digest.update(memoryview(array.reshape(-1)).cast("B"))
     fields = dataclasses.asdict(settings)
+    # Each block draws its own random numbers, so its boundaries are part of what F is.
+    fields["block_rows"] = rows_per_block(count, settings)
     digest.update(json.dumps(fields, sort_keys=True).encode())
     return digest.hexdigest()
 

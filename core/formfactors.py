@@ -11,8 +11,20 @@ from .errors import SceneError
 from .geometry import PatchGeometry
 from .sampling import cosine_directions, job_rng, shuffled_strata
 
-# Point-to-polygon evaluations held in memory at once (each carries an 8-corner polygon).
-CHUNK = 1 << 17
+# Point-to-polygon evaluations held in memory at once (each carries an 8-corner polygon),
+# and hemisphere rays traced at once: small enough for the arrays to stay in cache, which
+# made a job ~17 % faster alone and freed two workers on one machine from sharing memory
+# bandwidth (bench/farm.py).
+CHUNK = 1 << 13
+RAY_CHUNK = 1 << 14
+# The work in one job when block_rows is left to Goral: ~0.2 s here, so Dask's few
+# milliseconds per job stay under 2 %, and a stage of some seconds still has enough
+# jobs for a fast worker to take more of them than a slow one.
+JOB_EVALUATIONS = 1 << 17  # analytic: point-to-polygon evaluations (rows × patches × samples²)
+JOB_RAYS = 1 << 18         # hemisphere: rays (rows × rays per patch)
+# Raised whenever the same settings start to give other numbers (chunk sizes order the
+# random draws), so that cached form factors of an older engine are not taken for ours.
+REVISION = 2
 
 
 @dataclass(frozen=True)
@@ -25,7 +37,8 @@ class FormFactorSettings:
     samples : points per patch edge: samples² points per patch ("analytic")
     rays : rays cast from each patch ("hemisphere")
     sky_rays : cosine-weighted rays per patch that measure how much sky it sees ("analytic")
-    block_rows : rows of F in one job; boundaries depend on nothing else
+    block_rows : rows of F in one job, or None to size jobs by their work (see
+        ``rows_per_block``); boundaries never depend on the workers
     seed : base of every job's random stream
     """
 
@@ -33,7 +46,7 @@ class FormFactorSettings:
     samples: int = 2
     rays: int = 1024
     sky_rays: int = 64
-    block_rows: int = 64
+    block_rows: int | None = None
     seed: int = 0
 
 
@@ -55,9 +68,21 @@ class FormFactorBlock:
     rays: int
 
 
+def rows_per_block(patch_count: int, settings: FormFactorSettings) -> int:
+    """Rows in one job: as asked, or as many as make about one job's worth of work."""
+    if settings.block_rows is not None:
+        return max(1, settings.block_rows)
+    if settings.method == "hemisphere":
+        per_row, budget = max(1, settings.rays), JOB_RAYS
+    else:
+        per_row, budget = max(1, patch_count * settings.samples ** 2), JOB_EVALUATIONS
+    return max(1, min(budget // per_row, patch_count))
+
+
 def row_blocks(patch_count: int, settings: FormFactorSettings) -> list[tuple[int, int]]:
-    """Job boundaries: fixed-size row ranges, independent of how many workers there are."""
-    step = max(1, settings.block_rows)
+    """Job boundaries: row ranges from the scene's size and the settings alone, so the
+    same on any number of workers."""
+    step = rows_per_block(patch_count, settings)
     return [(lo, min(lo + step, patch_count)) for lo in range(0, patch_count, step)]
 
 
@@ -222,7 +247,7 @@ def _hemisphere(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorS
     count = per_axis * per_axis
     matrix = np.zeros((r, n))
     escape = np.zeros(r)
-    chunk_rows = max(1, (1 << 21) // count)
+    chunk_rows = max(1, RAY_CHUNK // count)
     for lo in range(0, r, chunk_rows):
         part = rows[lo:lo + chunk_rows]
         origins, directions = _hemisphere_rays(geometry, part, per_axis, rng)
