@@ -31,14 +31,14 @@ from farm_measure import (bake_and_render, empty_jobs, form_factor_stage, same_f
                           solve_and_render, summary)
 from goral.core import samples
 from goral.core.bake import BakeSettings, bake, run_here
-from goral.core.formfactors import FormFactorSettings
+from goral.core.formfactors import FormFactorSettings, row_blocks, rows_per_block
 from goral.core.geometry import PatchGeometry
 from goral.core.patches import subdivide
 from goral.core.raycast import Tracer
 from goral.core.scene import check
 from goral.farm import session
 from goral.farm.local import LocalFarm
-from goral.farm.runner import IN_FLIGHT, POLL, DaskRunner, check_workers
+from goral.farm.runner import IN_FLIGHT, WATCH, DaskRunner, check_workers
 from goral.farm.session import OnDemandFarm, farm_runner
 
 # Baranoski & Garcia, Table 2: form factors of the 992-patch Cornell box on 5 processors.
@@ -163,8 +163,8 @@ def speedup(config: dict, farms: dict, meter, grouped) -> dict:
                 group_cpu(result, grouped, name if farm else None)
                 runs[name].append(result)
                 log(f"  {name}: " + ", ".join(f"{k} {v:.3f}" for k, v in result["seconds"].items()))
-        out[key] = {"patch_size": size, "patches": count, "settings": _settings(settings),
-                    "jobs": {"form_factors": math.ceil(count / settings.form_factors.block_rows),
+        out[key] = {"patch_size": size, "patches": count, "settings": _settings(settings, count),
+                    "jobs": {"form_factors": len(row_blocks(count, settings.form_factors)),
                              "render": len(_tiles(camera))},
                     "runs": runs}
     return out
@@ -242,7 +242,7 @@ def overhead(config: dict, farm2: ProductFarm, scenes: dict) -> dict:
             farm.append(_bake_wall(settings, runner))
             runner.close()
         count = len(subdivide(checked, size))
-        out["sweep"].append({"patch_size": size, "patches": count, "jobs": math.ceil(count / 64),
+        out["sweep"].append({"patch_size": size, "patches": count, "jobs": len(row_blocks(count, settings.form_factors)),
                              "here": summary(here), "farm": summary(farm)})
         log(f"sweep {count} patches: here {np.median(here):.3f}, farm {np.median(farm):.3f}")
 
@@ -332,10 +332,10 @@ def tls(config: dict, scene: dict) -> dict:
     return out
 
 
-def _settings(settings: BakeSettings) -> dict:
+def _settings(settings: BakeSettings, count: int) -> dict:
     ff = settings.form_factors
     return {"patch_size": settings.patch_size, "solver": settings.solver, "method": ff.method,
-            "samples": ff.samples, "rays": ff.rays, "block_rows": ff.block_rows}
+            "samples": ff.samples, "rays": ff.rays, "block_rows": rows_per_block(count, ff)}
 
 
 def _tiles(camera):
@@ -364,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     facts["proc_stat_start"] = steal_and_busy()
     own_start = os.times()
     facts["distributed"] = importlib.metadata.version("distributed")
-    facts["runner"] = {"IN_FLIGHT": IN_FLIGHT, "POLL": POLL, "FARM_MIN_JOBS": session.FARM_MIN_JOBS}
+    facts["runner"] = {"IN_FLIGHT": IN_FLIGHT, "WATCH": WATCH, "FARM_MIN_JOBS": session.FARM_MIN_JOBS}
     loads = {"start": os.getloadavg()}
     results: dict = {"command": shlex.join([os.path.relpath(sys.executable), *sys.argv]),
                      "quick": args.quick, "config": config, "paper_table_2": PAPER_TABLE_2}
@@ -394,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
     results["ceiling"] = {}
     for key, spec in config["scenes"].items():
         size, count, settings = scene_settings(spec)
-        blocks = list(range(0, math.ceil(count / settings.form_factors.block_rows), config["ceiling_every"][key]))
+        blocks = list(range(0, len(row_blocks(count, settings.form_factors)), config["ceiling_every"][key]))
         log(f"ceiling: {key}, {len(blocks)} blocks")
         results["ceiling"][key] = farm_ceiling.measure(size, spec["method"], spec["rays"], blocks,
                                                        config["ceiling_repeats"])

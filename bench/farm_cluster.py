@@ -1,8 +1,7 @@
-"""Farm processes for the farm benchmark: clusters of any shape, plain or TLS, and CPU meters.
+"""Farm processes for the farm benchmark: local farms of any shape, plain or TLS, and CPU meters.
 
-`goral.farm.local.LocalFarm` starts one shape only (N workers × 1 thread over tcp). The
-benchmark also needs one worker with two threads and a farm over mutual TLS, so it
-starts the same ``python -m goral scheduler`` / ``worker`` commands itself, on loopback.
+`goral.farm.local.LocalFarm` starts the processes (the same ``python -m goral scheduler`` /
+``worker`` commands a farm runs); a Cluster adds a client and times each start-up step.
 """
 
 from __future__ import annotations
@@ -10,15 +9,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import psutil
 
+from goral.farm.local import LocalFarm
 from goral.farm.runner import DaskRunner, check_workers
 from goral.farm.security import security_for
-from goral.farm.services import ONE_THREAD
 
 START_TIMEOUT = 60.0
 
@@ -31,7 +29,7 @@ def write_certificates(folder: Path) -> Path:
 
 
 class Cluster:
-    """A scheduler and ``workers`` worker processes of ``nthreads`` threads on 127.0.0.1.
+    """A LocalFarm of ``workers`` processes × ``nthreads`` threads and a client to it.
 
     Parameters
     ----------
@@ -42,12 +40,10 @@ class Cluster:
     def __init__(self, workers: int, nthreads: int = 1, tls_dir: Path | None = None,
                  memory_limit: str = "4GiB"):
         self.workers, self.nthreads, self.tls_dir = workers, nthreads, tls_dir
-        self.memory_limit = memory_limit
-        self.processes: list[subprocess.Popen] = []
+        self.farm = LocalFarm(workers, memory_limit=memory_limit, nthreads=nthreads, tls_dir=tls_dir)
         self.client = None
         self.address: str | None = None
         self.startup: dict = {}
-        self._folder = tempfile.TemporaryDirectory(prefix="goral-bench-farm-")
 
     @property
     def label(self) -> str:
@@ -69,19 +65,9 @@ class Cluster:
         """Start the processes and connect a client; ``startup`` gets the seconds of each step."""
         from distributed import Client
 
-        folder = Path(self._folder.name)
-        tls = [] if self.tls_dir is None else ["--tls-dir", str(self.tls_dir)]
         clock = time.perf_counter()
-        address_file = folder / "address"
-        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file),
-                                           *tls], folder / "scheduler.log"))
-        self.address = _wait_for_file(address_file, self.processes[0])
+        self.address = self.farm.start()
         scheduler_ready = time.perf_counter()
-        for index in range(self.workers):
-            self.processes.append(self._spawn(
-                ["worker", "--scheduler", self.address, "--nthreads", str(self.nthreads),
-                 "--memory-limit", self.memory_limit, "--name", f"bench-{index}", *tls],
-                folder / f"worker-{index}.log"))
         security = None if self.tls_dir is None else security_for("client", self.tls_dir)
         self.client = Client(self.address, security=security, timeout=START_TIMEOUT, set_as_default=False)
         connected = time.perf_counter()
@@ -100,23 +86,7 @@ class Cluster:
         if self.client is not None:
             self.client.close()
             self.client = None
-        for process in reversed(self.processes):
-            if process.poll() is None:
-                process.terminate()
-        for process in self.processes:
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-        self.processes.clear()
-        self._folder.cleanup()
-
-    def _spawn(self, arguments: list[str], log: Path) -> subprocess.Popen:
-        with open(log, "wb") as output:
-            return subprocess.Popen([sys.executable, "-m", "goral", *arguments], stdout=output,
-                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env={**os.environ, **ONE_THREAD})
+        self.farm.close()
 
 
 def farm_pids(client) -> dict[str, int]:
@@ -150,13 +120,3 @@ class CpuMeter:
     def stop(self) -> dict[str, float]:
         return {name: seconds - self._start[name] for name, seconds in self._now().items()}
 
-
-def _wait_for_file(path: Path, process: subprocess.Popen) -> str:
-    deadline = time.monotonic() + START_TIMEOUT
-    while time.monotonic() < deadline:
-        if path.exists():
-            return path.read_text().strip()
-        if process.poll() is not None:
-            raise RuntimeError(f"the benchmark's scheduler exited at start (code {process.returncode})")
-        time.sleep(0.01)
-    raise RuntimeError(f"the benchmark's scheduler did not start within {START_TIMEOUT:.0f} s")

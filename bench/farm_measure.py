@@ -270,21 +270,21 @@ def empty_jobs(runner, client, count: int = 200) -> dict:
     client.gather(futures)
     through_dask = time.perf_counter() - clock
     del futures
-    trips, infos, results = [], [], []
+    trips, counts, results = [], [], []
     for i in range(20):
         clock = time.perf_counter()
         finished = client.submit(operator.index, i, pure=False)
         finished.result()
         trips.append(time.perf_counter() - clock)
         clock = time.perf_counter()
-        finished.result()  # once more: the result of a job already done, as the runner fetches each
+        client.gather([finished])  # once more: a job already done, as the runner gathers them
         results.append(time.perf_counter() - clock)
         clock = time.perf_counter()
-        client.scheduler_info()  # the runner asks twice per look at its jobs
-        infos.append(time.perf_counter() - clock)
+        client.nthreads()  # the runner counts threads once a call and once a WATCH
+        counts.append(time.perf_counter() - clock)
     return {"jobs": count, "runner_per_job": through_runner / count, "dask_map_per_job": through_dask / count,
             "round_trip": summary(trips), "result_of_done_job": summary(results),
-            "scheduler_info": summary(infos)}
+            "nthreads": summary(counts)}
 
 
 def same_f_twice_on_one_runner(scene, first, second, runner) -> dict:

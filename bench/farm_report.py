@@ -53,7 +53,7 @@ def run_text(results: dict) -> str:
             f"{100 * (busy1 - busy0) / max(total1 - total0, 1):.0f} % of the time; processes other than this "
             f"benchmark's used {foreign:.0f} CPU-seconds ({100 * foreign / capacity:.1f} % of the two CPUs' "
             f"{capacity:.0f} s). "
-            f"Runner constants: IN_FLIGHT {m['runner']['IN_FLIGHT']}, POLL {m['runner']['POLL']} s, "
+            f"Runner constants: IN_FLIGHT {m['runner']['IN_FLIGHT']} per worker thread, WATCH {m['runner']['WATCH']} s, "
             f"FARM_MIN_JOBS {m['runner']['FARM_MIN_JOBS']}. Code: {code}.")
 
 
@@ -155,19 +155,17 @@ def ceiling_table(results: dict) -> str:
 
 def empty_jobs_table(empty: dict, runner: dict) -> str:
     lines = [f"Jobs that do nothing (`operator.index`), {next(iter(empty.values()))['jobs']} at a time: "
-             "milliseconds per job through Goral's runner and through Dask alone (client.map + gather), "
-             "and, median (min) of 20: one submit-to-result round trip, the result of a job already done "
-             "fetched again (the runner fetches each finished job so), and `client.scheduler_info()` (the "
-             "runner calls it twice per look at its jobs):", "",
-             "| farm | runner ms/job | Dask map ms/job | round trip ms | result of a done job ms | "
-             "scheduler_info ms | runner bound IN_FLIGHT × workers / POLL |", "|---|---:|---:|---:|---:|---:|---:|"]
-    lanes = {"farm 1": 1, "farm 2": 2, "1 × 2": 2}
+             "milliseconds per job through Goral's runner (at most IN_FLIGHT per worker thread at once, "
+             "the next sent when Dask reports one done) and through Dask alone (client.map + gather, "
+             "all at once), and, median (min) of 20: one submit-to-result round trip, a gather of a job "
+             "already done, and `client.nthreads()` (the runner counts threads once a call and once "
+             "a WATCH):", "",
+             "| farm | runner ms/job | Dask map ms/job | round trip ms | gather of a done job ms | "
+             "nthreads ms |", "|---|---:|---:|---:|---:|---:|"]
     for name, e in empty.items():
-        bound = runner["IN_FLIGHT"] * (1 if name == "1 × 2" else lanes.get(name, 1)) / runner["POLL"]
         lines.append(f"| {name} | {1e3 * e['runner_per_job']:.2f} | {1e3 * e['dask_map_per_job']:.2f} | "
                      + " | ".join(f"{1e3 * e[k]['median']:.2f} ({1e3 * e[k]['min']:.2f})"
-                                  for k in ("round_trip", "result_of_done_job", "scheduler_info"))
-                     + f" | {bound:.0f} jobs/s = {1e3 / bound:.1f} ms/job |")
+                                  for k in ("round_trip", "result_of_done_job", "nthreads")) + " |")
     return "\n".join(lines)
 
 
@@ -278,8 +276,8 @@ def tls_table(t: dict) -> str:
                        ("empty job through runner ms", lambda x: 1e3 * x["empty_jobs"]["runner_per_job"]),
                        ("empty job through Dask map ms", lambda x: 1e3 * x["empty_jobs"]["dask_map_per_job"]),
                        ("round trip ms", lambda x: 1e3 * x["empty_jobs"]["round_trip"]["median"]),
-                       ("result of a done job ms", lambda x: 1e3 * x["empty_jobs"]["result_of_done_job"]["median"]),
-                       ("scheduler_info ms", lambda x: 1e3 * x["empty_jobs"]["scheduler_info"]["median"])):
+                       ("gather of a done job ms", lambda x: 1e3 * x["empty_jobs"]["result_of_done_job"]["median"]),
+                       ("nthreads ms", lambda x: 1e3 * x["empty_jobs"]["nthreads"]["median"])):
         a, b = get(t["tcp"]), get(t["tls"])
         lines.append(f"| {label} (once) | {secs(a)} | {secs(b)} | {b / a:.2f} |")
     iterations = sorted({r["iterations"] for k in ("tcp", "tls") for r in t[k]["runs"]})

@@ -25,17 +25,22 @@ class LocalFarm:
 
     Parameters
     ----------
-    workers : how many worker processes (each with one thread)
+    workers : how many worker processes
     memory_limit : per worker, e.g. "4GiB" (Blender itself needs RAM too)
     python : the interpreter that runs them (this one by default)
+    nthreads : threads per worker (one: two Embree scenes scale, two threads on one do not)
+    tls_dir : certificates from ``goral farm-certs``: everything speaks tls:// (None: tcp://)
     """
 
-    def __init__(self, workers: int = 2, memory_limit: str = "4GiB", python: str | None = None):
+    def __init__(self, workers: int = 2, memory_limit: str = "4GiB", python: str | None = None,
+                 nthreads: int = 1, tls_dir: Path | None = None):
         if workers < 1:
             raise FarmError(f"a local farm needs at least one worker, got {workers}")
         self.workers = workers
         self.memory_limit = memory_limit
         self.python = python or _python()
+        self.nthreads = nthreads
+        self.tls = [] if tls_dir is None else ["--tls-dir", str(tls_dir)]
         self.address: str | None = None
         self.processes: list[subprocess.Popen] = []
         self._folder = tempfile.TemporaryDirectory(prefix="goral-farm-")
@@ -54,13 +59,15 @@ class LocalFarm:
     def start(self) -> str:
         folder = Path(self._folder.name)
         address_file = folder / "scheduler-address"
-        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file)],
-                                          folder / "scheduler.log"))
+        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file),
+                                           *self.tls], folder / "scheduler.log"))
         self.address = _wait_for_file(address_file, self.processes[0])
         for index in range(self.workers):
-            self.processes.append(self._spawn(["worker", "--scheduler", self.address, "--nthreads", "1",
+            self.processes.append(self._spawn(["worker", "--scheduler", self.address,
+                                               "--nthreads", str(self.nthreads),
                                                "--memory-limit", self.memory_limit,
-                                               "--name", f"local-{index}"], folder / f"worker-{index}.log"))
+                                               "--name", f"local-{index}", *self.tls],
+                                              folder / f"worker-{index}.log"))
         return self.address
 
     def worker_processes(self) -> list[subprocess.Popen]:

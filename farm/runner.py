@@ -6,8 +6,11 @@ The rest of Goral does not know whether jobs run here, on a local cluster or on 
 from __future__ import annotations
 
 import hashlib
+import queue
 import time
 import uuid
+import warnings
+from collections import deque
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -18,8 +21,8 @@ PACKAGE = Path(__file__).resolve().parents[1]
 # Arguments of these types travel inside each job; anything else that several jobs share
 # (the scene's geometry, say) is scattered to the workers once per bake.
 SMALL = (int, float, str, bool, type(None), tuple)
-POLL = 0.02  # seconds between looks at the jobs of a stage
-IN_FLIGHT = 2  # jobs handed to each worker at once: one running, one ready behind it
+WATCH = 1.0  # seconds between looks at the workers while jobs run
+IN_FLIGHT = 2  # jobs handed to each worker thread at once: one running, one ready behind it
 
 
 def code_fingerprint() -> tuple[str, str]:
@@ -82,50 +85,60 @@ class DaskRunner:
                 handle.release()
 
     def _run(self, function: Callable, jobs: Sequence[tuple], on_done, keep: bool) -> list:
-        """Hand out jobs as workers free up: at most IN_FLIGHT per worker at a time.
+        """Hand out jobs as workers free up: at most IN_FLIGHT per worker thread at a time.
 
         Dask would otherwise assign every job at once, mostly to the worker holding the
         shared data; handing them out as others finish is the dynamic load balancing that
-        lets a fast machine take more jobs than a slow or busy one.
+        lets a fast machine take more jobs than a slow or busy one. Finished jobs are
+        announced by Dask's callbacks, so the next job leaves as soon as one ends. Jobs on
+        results held on the farm (F's blocks, say) all leave at once: they run where
+        their inputs are, so there is nothing to balance.
         """
         name = getattr(function, "__name__", "job")
         self._calls += 1
         prefix = f"goral-{self.bake_id}-{self._calls}-{name}"
         shared = self._shared_positions(jobs)
-        waiting = list(enumerate(jobs))[::-1]
+        held = _holds_futures(jobs)
+        waiting = deque(enumerate(jobs))
         results: list = [None] * len(jobs)
         running: dict = {}
-        finished, lonely_since = 0, None
+        ended: queue.SimpleQueue = queue.SimpleQueue()
+        finished = 0
+        threads, looked = self._threads(), time.monotonic()
+        lonely_since = None
         try:
             while waiting or running:
-                window = IN_FLIGHT * max(1, len(self.client.scheduler_info().get("workers", {})))
-                while waiting and len(running) < window:
-                    index, job = waiting.pop()
+                while waiting and (held or len(running) < IN_FLIGHT * max(1, threads)):
+                    index, job = waiting.popleft()
                     args = tuple(self._scatter(v) if i in shared else v for i, v in enumerate(job))
                     # A key names a result in Dask: reusing one while its future is held would
                     # hand back the old result, so every call gets keys of its own.
                     future = self.client.submit(function, *args, key=f"{prefix}-{index}", pure=False, retries=2)
                     running[future] = index
-                done = [future for future in running if future.done()]
-                if not done:
-                    time.sleep(POLL)
+                    future.add_done_callback(ended.put)
+                done = _drain(ended, WATCH)
                 for future in done:
-                    if future.status == "error":
-                        raise FarmError(f"a {name} job failed on the farm: {future.exception()}")
-                    index = running.pop(future)
-                    if keep:
-                        results[index] = future
-                    else:
-                        results[index] = future.result()
+                    if future.status != "finished":
+                        raise FarmError(f"a {name} job failed on the farm: {_failure(future)}")
+                values = done if keep else self.client.gather(done)
+                for future, value in zip(done, values):
+                    results[running.pop(future)] = value
+                    if not keep:
                         future.release()
                 finished += len(done)
                 if done and on_done is not None:
                     on_done(finished)
-                lonely_since = self._check_alive(lonely_since)
+                if not done or time.monotonic() - looked > WATCH:
+                    threads, looked = self._threads(), time.monotonic()
+                    lonely_since = self._check_alive(threads, lonely_since)
             return results
         finally:
             for future in running:
                 future.release()
+
+    def _threads(self) -> int:
+        """Worker threads connected to the scheduler now (one round trip)."""
+        return sum(self.client.nthreads().values())
 
     @staticmethod
     def _shared_positions(jobs: Sequence[tuple]) -> set[int]:
@@ -139,14 +152,24 @@ class DaskRunner:
                 if not isinstance(value, (*SMALL, Future)) and all(job[i] is value for job in jobs)}
 
     def _scatter(self, value):
-        """One scattered copy per object and bake; the workers fetch it when a job needs it."""
+        """One copy per object and bake on the farm, made by a job that carries the value.
+
+        A value sent with ``client.scatter`` cannot be made again: once the workers that
+        held it die (and Dask keeps one copy), every job on it is cancelled, and so are
+        F's blocks, which could otherwise be recomputed. The scheduler keeps a job's
+        arguments, so a lost copy is made again, and everything computed from it too.
+        """
         key = id(value)
         if key not in self._scattered:
-            self._scattered[key] = (value, self.client.scatter(value, hash=False))
+            with warnings.catch_warnings():  # the warning advises scatter, which is the problem
+                warnings.filterwarnings("ignore", message="Large object", category=UserWarning)
+                future = self.client.submit(_hold, value, key=f"goral-{self.bake_id}-shared-{len(self._scattered)}",
+                                            pure=False)
+            self._scattered[key] = (value, future)
         return self._scattered[key][1]
 
-    def _check_alive(self, lonely_since: float | None) -> float | None:
-        if self.client.scheduler_info().get("workers"):
+    def _check_alive(self, threads: int, lonely_since: float | None) -> float | None:
+        if threads:
             return None
         now = time.monotonic()
         if lonely_since is None:
@@ -161,3 +184,31 @@ class DaskRunner:
         for _, future in self._scattered.values():
             future.release()
         self._scattered.clear()
+
+
+def _hold(value):
+    """Job: hands back its argument (see DaskRunner._scatter)."""
+    return value
+
+
+def _holds_futures(jobs: Sequence[tuple]) -> bool:
+    from distributed import Future
+
+    return any(isinstance(value, Future) for job in jobs for value in job)
+
+
+def _drain(ended: queue.SimpleQueue, timeout: float) -> list:
+    """Futures that ended: waits up to `timeout` for the first, then takes all there are."""
+    try:
+        done = [ended.get(timeout=timeout)]
+    except queue.Empty:
+        return []
+    while not ended.empty():
+        done.append(ended.get_nowait())
+    return done
+
+
+def _failure(future) -> str:
+    if future.status == "error":
+        return str(future.exception())
+    return f"it was {future.status} (its worker or its inputs were lost)"

@@ -64,6 +64,32 @@ def test_a_worker_killed_during_form_factors_changes_nothing(in_process):
     assert np.array_equal(result.corner_radiance, expected.corner_radiance)
 
 
+def test_a_farm_that_loses_every_worker_finishes_on_a_new_one(in_process):
+    # What the lost workers held (the scene, F's blocks) is made again from the jobs.
+    expected, _ = in_process
+    with LocalFarm(workers=1) as farm, farm_runner(scheduler=farm.address) as run:
+        victim, = farm.worker_processes()
+        replacement = []
+
+        def replace_once(stage, done, total):
+            if stage == "form_factors" and done >= 2 and not replacement:
+                os.kill(victim.pid, signal.SIGKILL)
+                replacement.append(subprocess.Popen(
+                    [sys.executable, "-m", "goral", "worker", "--scheduler", farm.address, "--nthreads", "1"],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
+        try:
+            result = bake(cornell_box(), SETTINGS, run=run, progress=replace_once)
+            F = result.form_factors
+        finally:
+            for worker in replacement:
+                worker.kill()
+                worker.wait()
+    assert replacement and victim.poll() is not None
+    assert np.array_equal(F, expected.F)
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
+
+
 def test_a_scheduler_without_workers_gives_up_after_the_timeout():
     with LocalFarm(workers=1) as farm:
         for worker in farm.worker_processes():
@@ -74,10 +100,15 @@ def test_a_scheduler_without_workers_gives_up_after_the_timeout():
                 bake(cornell_box(), SETTINGS, run=run)
 
 
-def test_an_unreachable_scheduler_is_a_farm_error():
-    with pytest.raises(FarmError, match="cannot reach the scheduler at tcp://127.0.0.1:9"):
-        with farm_runner(scheduler="tcp://127.0.0.1:9", timeout=2):
-            pass
+def test_an_unreachable_scheduler_is_a_farm_error_that_leaves_no_thread_behind():
+    import threading
+
+    before = set(threading.enumerate())
+    for _ in range(2):  # a Blender session may try again and again
+        with pytest.raises(FarmError, match="cannot reach the scheduler at tcp://127.0.0.1:9"):
+            with farm_runner(scheduler="tcp://127.0.0.1:9", timeout=2):
+                pass
+    assert set(threading.enumerate()) <= before
 
 
 def test_bake_exits_3_when_the_farm_is_unreachable(tmp_path):
