@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from .patches import Patches
 from .raycast import Hits, Tracer
+
+_BUILDING = threading.Lock()  # threads of one worker share a geometry: one Embree scene
 
 
 class PatchGeometry:
@@ -37,7 +41,9 @@ class PatchGeometry:
     @property
     def tracer(self) -> Tracer:
         if self._tracer is None:
-            self._tracer = Tracer(self.triangles)
+            with _BUILDING:
+                if self._tracer is None:
+                    self._tracer = Tracer(self.triangles)
         return self._tracer
 
     def hit_patches(self, directions: np.ndarray, hits: Hits) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,7 +51,16 @@ class Tracer:
         # ends this far off their surfaces, along the normal, so a ray neither hits the
         # patch it leaves or reaches nor slips past a neighbouring wall.
         self.epsilon = 2e-5 * max(extent, 1e-6)
-        self.rays_cast = 0
+        self._counts = threading.local()
+
+    @property
+    def rays_cast(self) -> int:
+        """Rays this thread has cast through the scene: threads of one worker share a
+        tracer, and a job counts its own rays as the difference."""
+        return getattr(self._counts, "rays", 0)
+
+    def _count(self, rays: int) -> None:
+        self._counts.rays = self.rays_cast + rays
 
     def occluded(self, origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Whether anything blocks each segment between two points (lifted off surfaces).
@@ -77,7 +87,7 @@ class Tracer:
             result = self._scene.run(_f32(origins[live]), _f32(direction[live]),
                                      dists=_f32(length[live]), query="OCCLUDED")
             blocked[live] = result >= 0
-            self.rays_cast += len(live)
+            self._count(len(live))
         return blocked
 
     def occluded_towards(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -88,7 +98,7 @@ class Tracer:
         for lo in range(0, len(origins), BATCH):
             sl = slice(lo, lo + BATCH)
             blocked[sl] = self._scene.run(_f32(origins[sl]), _f32(directions[sl]), query="OCCLUDED") >= 0
-            self.rays_cast += len(blocked[sl])
+            self._count(len(blocked[sl]))
         return blocked
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray,
@@ -112,7 +122,7 @@ class Tracer:
             hits.distance[sl] = np.where(hit, out["tfar"].astype(np.float64) + skip[sl], np.inf)
             hits.u[sl] = out["u"]
             hits.v[sl] = out["v"]
-            self.rays_cast += len(prim)
+            self._count(len(prim))
         return hits
 
 

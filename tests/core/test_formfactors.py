@@ -131,9 +131,37 @@ def test_blocks_are_pure_functions_of_their_rows():
     assert np.array_equal(whole[20:30], first.matrix)
 
 
+def test_blocks_on_threads_sharing_one_geometry_count_their_own_rays():
+    # Threads of one multi-threaded worker share the geometry and its one Embree scene.
+    from concurrent.futures import ThreadPoolExecutor
+
+    patches = subdivide(check(furnace_box()), 0.25)
+    settings = FormFactorSettings(method="analytic", block_rows=8)
+    bounds = formfactors.row_blocks(len(patches), settings)
+    alone = [formfactors.compute_block(PatchGeometry(patches), lo, hi, settings) for lo, hi in bounds]
+    shared = PatchGeometry(patches)
+    with ThreadPoolExecutor(2) as pool:
+        together = list(pool.map(lambda b: formfactors.compute_block(shared, *b, settings), bounds * 3))
+    for a, t in zip(alone * 3, together):
+        assert t.rays == a.rays and np.array_equal(t.matrix, a.matrix)
+
+
 def test_block_boundaries_depend_only_on_size_and_settings():
     blocks = formfactors.row_blocks(130, FormFactorSettings(block_rows=64))
     assert blocks == [(0, 64), (64, 128), (128, 130)]
+
+
+@pytest.mark.parametrize("method, per_row, budget", [
+    ("analytic", 1000 * 2 ** 2, formfactors.JOB_EVALUATIONS),
+    ("hemisphere", 1024, formfactors.JOB_RAYS),
+])
+def test_unsized_blocks_hold_about_one_jobs_work(method, per_row, budget):
+    settings = FormFactorSettings(method=method, samples=2, rays=1024)
+    rows = formfactors.rows_per_block(1000, settings)
+    assert rows * per_row <= budget < (rows + 1) * per_row
+    assert formfactors.rows_per_block(3, settings) == 3  # never more rows than patches
+    huge = FormFactorSettings(method=method, samples=400, rays=1 << 30)
+    assert formfactors.rows_per_block(1000, huge) == 1
 
 
 def test_reciprocity_enforcement_is_exact():
