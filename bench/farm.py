@@ -238,19 +238,15 @@ def overhead(config: dict, farm2: ProductFarm, scenes: dict) -> dict:
         here, farm = [], []
         for _ in range(config["sweep_repeats"]):
             here.append(_bake_wall(settings, run_here))
-            runner = farm2.runner()
-            farm.append(_bake_wall(settings, runner))
-            runner.close()
+            farm.append(_bake_wall(settings, farm2.runner()))
         count = len(subdivide(checked, size))
         out["sweep"].append({"patch_size": size, "patches": count, "jobs": len(row_blocks(count, settings.form_factors)),
                              "here": summary(here), "farm": summary(farm)})
         log(f"sweep {count} patches: here {np.median(here):.3f}, farm {np.median(farm):.3f}")
 
-    runner = farm2.runner()
     out["stale_keys"] = same_f_twice_on_one_runner(
         samples.cornell_box(), BakeSettings(patch_size=0.08, form_factors=FormFactorSettings(samples=2)),
-        BakeSettings(patch_size=0.08, form_factors=FormFactorSettings(samples=1)), runner)
-    runner.close()
+        BakeSettings(patch_size=0.08, form_factors=FormFactorSettings(samples=1)), farm2.runner())
     return out
 
 
@@ -326,9 +322,8 @@ def tls(config: dict, scene: dict) -> dict:
                     f"render {result['render']:.3f} s")
         for name, cluster in clusters.items():
             out[name]["empty_jobs"] = empty_jobs(cluster.runner(), cluster.client)
-            baked, runner = bakes[name]
+            baked, _ = bakes[name]
             baked.matrix.release()
-            runner.close()
     return out
 
 

@@ -192,10 +192,7 @@ def bake_and_render(scene, settings, camera, runner, client=None, meter=None, la
         bands = [c for c in recorder.calls if c["function"] == "solve_band_lu"]
         out["lanes"]["lu_bands"] = (lanes(stream.data, bands[0]["window"], "solve_band_lu", lane_count)
                                     if bands else None)
-    # The runner's private cache of scattered objects: what a bake leaves on the workers until close().
-    out["scattered_objects"] = len(getattr(runner, "_scattered", {}))
     baked.matrix.release()
-    getattr(runner, "close", lambda: None)()
     return out
 
 
@@ -234,7 +231,6 @@ def form_factor_stage(patches, ff_settings, runner, client=None, meter=None, lan
         out["lanes"] = lanes(stream.data, _first(recorder.calls, "compute_block")["window"],
                              "compute_block", lane_count)
     matrix.release()
-    getattr(runner, "close", lambda: None)()
     return out
 
 

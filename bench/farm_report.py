@@ -80,14 +80,12 @@ def speedup_table(key: str, scene: dict, paper: dict) -> str:
                      f"{paper['speedup']} | {paper['efficiency']:.2f} | | | |")
     rays = {name: sorted({r["rays"] for r in rs}) for name, rs in runs.items()}
     iterations = sorted({r["iterations"] for rs in runs.values() for r in rs})
-    scattered = {n: sorted({r["scattered_objects"] for r in runs[n]}) for n in ("farm 1", "farm 2")}
     jobs = {"here": med([r["here_job_seconds"]["median"] for r in runs["here"]])}
     jobs.update({n: med([r["lanes"]["form_factors"]["job_seconds"]["median"] for r in runs[n]])
                  for n in ("farm 1", "farm 2")})
     lines += ["", f"Rays cast: {', '.join(f'{n} {v}' for n, v in rays.items())}; solver iterations {iterations}. "
               "One compute_block job, median seconds (here: between the runner's on_done calls; farms: "
-              "Dask's task stream): " + ", ".join(f"{n} {secs(v)}" for n, v in jobs.items()) + ". Objects the "
-              f"runner had scattered and still held at the end of a bake + render: {scattered}."]
+              "Dask's task stream): " + ", ".join(f"{n} {secs(v)}" for n, v in jobs.items()) + "."]
     return "\n".join(lines)
 
 

@@ -59,7 +59,7 @@ class DaskRunner:
         self.timeout = timeout
         self.bake_id = uuid.uuid4().hex[:12]   # keys of one bake never collide with another's
         self._calls = 0                         # nor those of two stages, or two bakes, of one runner
-        self._scattered: dict[int, object] = {}
+        self._sent = 0
 
     def __call__(self, function: Callable, jobs: Sequence[tuple],
                  on_done: Callable[[int], None] | None = None) -> list:
@@ -97,7 +97,9 @@ class DaskRunner:
         name = getattr(function, "__name__", "job")
         self._calls += 1
         prefix = f"goral-{self.bake_id}-{self._calls}-{name}"
-        shared = self._shared_positions(jobs)
+        # Sent again by each call that needs it (a few milliseconds for a scene), so that
+        # nothing of a call, a Jacobi sweep's B say, stays on the workers after it.
+        shared = {i: self._send(jobs[0][i]) for i in self._shared_positions(jobs)}
         held = _holds_futures(jobs)
         waiting = deque(enumerate(jobs))
         results: list = [None] * len(jobs)
@@ -110,7 +112,7 @@ class DaskRunner:
             while waiting or running:
                 while waiting and (held or len(running) < IN_FLIGHT * max(1, threads)):
                     index, job = waiting.popleft()
-                    args = tuple(self._scatter(v) if i in shared else v for i, v in enumerate(job))
+                    args = tuple(shared.get(i, v) for i, v in enumerate(job))
                     # A key names a result in Dask: reusing one while its future is held would
                     # hand back the old result, so every call gets keys of its own.
                     future = self.client.submit(function, *args, key=f"{prefix}-{index}", pure=False, retries=2)
@@ -133,7 +135,7 @@ class DaskRunner:
                     lonely_since = self._check_alive(threads, lonely_since)
             return results
         finally:
-            for future in running:
+            for future in [*running, *shared.values()]:
                 future.release()
 
     def _threads(self) -> int:
@@ -151,22 +153,18 @@ class DaskRunner:
         return {i for i, value in enumerate(first)
                 if not isinstance(value, (*SMALL, Future)) and all(job[i] is value for job in jobs)}
 
-    def _scatter(self, value):
-        """One copy per object and bake on the farm, made by a job that carries the value.
+    def _send(self, value):
+        """The value on the farm, made by a job that carries it, for the jobs of one call.
 
         A value sent with ``client.scatter`` cannot be made again: once the workers that
         held it die (and Dask keeps one copy), every job on it is cancelled, and so are
         F's blocks, which could otherwise be recomputed. The scheduler keeps a job's
         arguments, so a lost copy is made again, and everything computed from it too.
         """
-        key = id(value)
-        if key not in self._scattered:
-            with warnings.catch_warnings():  # the warning advises scatter, which is the problem
-                warnings.filterwarnings("ignore", message="Large object", category=UserWarning)
-                future = self.client.submit(_hold, value, key=f"goral-{self.bake_id}-shared-{len(self._scattered)}",
-                                            pure=False)
-            self._scattered[key] = (value, future)
-        return self._scattered[key][1]
+        self._sent += 1
+        with warnings.catch_warnings():  # the warning advises scatter, which is the problem
+            warnings.filterwarnings("ignore", message="Large object", category=UserWarning)
+            return self.client.submit(_hold, value, key=f"goral-{self.bake_id}-shared-{self._sent}", pure=False)
 
     def _check_alive(self, threads: int, lonely_since: float | None) -> float | None:
         if threads:
@@ -179,15 +177,10 @@ class DaskRunner:
                             "start workers (python -m goral worker --scheduler ADDRESS) or raise --timeout")
         return lonely_since
 
-    def close(self) -> None:
-        """Forget the scattered data of this bake (the workers release it)."""
-        for _, future in self._scattered.values():
-            future.release()
-        self._scattered.clear()
 
 
 def _hold(value):
-    """Job: hands back its argument (see DaskRunner._scatter)."""
+    """Job: hands back its argument (see DaskRunner._send)."""
     return value
 
 

@@ -35,11 +35,7 @@ def farm_runner(scheduler: str | None = None, workers: int | None = None, tls_di
             raise FarmError(f"no worker joined {scheduler} within {timeout:.0f} s: start workers with "
                             f"python -m goral worker --scheduler {scheduler}, or raise --timeout") from None
         check_workers(client)
-        runner = DaskRunner(client, timeout=timeout)
-        try:
-            yield runner
-        finally:
-            runner.close()
+        yield DaskRunner(client, timeout=timeout)
     finally:
         if client is not None:
             client.close()

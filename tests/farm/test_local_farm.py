@@ -14,10 +14,13 @@ import numpy as np
 import pytest
 
 from goral.core import render
-from goral.core.bake import BakeSettings, bake, run_here
+from goral.core.bake import BakeSettings, bake, form_factor_matrix, run_here
 from goral.core.errors import FarmError
 from goral.core.formfactors import FormFactorSettings
+from goral.core.geometry import PatchGeometry
+from goral.core.patches import subdivide
 from goral.core.samples import cornell_box, cornell_camera
+from goral.core.scene import check
 from goral.farm.local import LocalFarm
 from goral.farm.session import farm_runner
 
@@ -276,3 +279,40 @@ def test_two_bakes_through_one_runner_stay_apart():
     assert np.array_equal(F1, bake(cornell_box(), coarse).form_factors)
     assert np.array_equal(F2, bake(cornell_box(), finer).form_factors)
     assert not np.array_equal(F1, F2)
+
+
+def test_a_jacobi_bake_leaves_only_f_on_the_farm():
+    # Each sweep sends a new B to the workers; neither it nor the scene outlives its call there.
+    settings = BakeSettings(patch_size=0.08, solver="jacobi", form_factors=FormFactorSettings(block_rows=16))
+
+    def in_memory(dask_scheduler):
+        return sorted(key for key, task in dask_scheduler.tasks.items() if task.state == "memory")
+
+    with farm_runner(workers=1) as run:
+        result = bake(cornell_box(), settings, run=run)
+        assert result.solution.iterations > 5
+        blocks = {handle.key for handle in result.matrix.handles}
+        for _ in range(50):  # releases reach the scheduler a moment after the bake returns
+            others = [key for key in run.client.run_on_scheduler(in_memory) if key not in blocks]
+            if not others:
+                break
+            time.sleep(0.1)
+    assert others == []
+
+
+def test_f_held_by_workers_that_all_died_is_made_again_on_a_new_one(in_process):
+    expected, _ = in_process
+    with LocalFarm(workers=1) as farm, farm_runner(scheduler=farm.address) as run:
+        matrix = form_factor_matrix(PatchGeometry(subdivide(check(cornell_box()), SETTINGS.patch_size)),
+                                    SETTINGS.form_factors, run)
+        victim, = farm.worker_processes()
+        victim.kill()
+        victim.wait()
+        replacement = subprocess.Popen([sys.executable, "-m", "goral", "worker", "--scheduler", farm.address],
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            F = matrix.dense()
+        finally:
+            replacement.kill()
+            replacement.wait()
+    assert np.array_equal(F, expected.F)
