@@ -5,21 +5,25 @@ The rest of Goral does not know whether jobs run here, on a local cluster or on 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import queue
 import time
 import uuid
 import warnings
+import weakref
 from collections import deque
 from pathlib import Path
 from typing import Callable, Sequence
+
+import numpy as np
 
 from .. import __version__
 from ..core.errors import FarmError
 
 PACKAGE = Path(__file__).resolve().parents[1]
 # Arguments of these types travel inside each job; anything else that several jobs share
-# (the scene's geometry, say) is scattered to the workers once per bake.
+# (the scene's geometry, say) is sent to the workers once (see DaskRunner._share).
 SMALL = (int, float, str, bool, type(None), tuple)
 WATCH = 1.0  # seconds between looks at the workers while jobs run
 IN_FLIGHT = 2  # jobs handed to each worker thread at once: one running, one ready behind it
@@ -60,6 +64,7 @@ class DaskRunner:
         self.bake_id = uuid.uuid4().hex[:12]   # keys of one bake never collide with another's
         self._calls = 0                         # nor those of two stages, or two bakes, of one runner
         self._sent = 0
+        self._kept: dict[int, object] = {}      # id(object): its future, while the object lives
 
     def __call__(self, function: Callable, jobs: Sequence[tuple],
                  on_done: Callable[[int], None] | None = None) -> list:
@@ -97,9 +102,11 @@ class DaskRunner:
         name = getattr(function, "__name__", "job")
         self._calls += 1
         prefix = f"goral-{self.bake_id}-{self._calls}-{name}"
-        # Sent again by each call that needs it (a few milliseconds for a scene), so that
-        # nothing of a call, a Jacobi sweep's B say, stays on the workers after it.
-        shared = {i: self._send(jobs[0][i]) for i in self._shared_positions(jobs)}
+        shared, call_only = {}, []
+        for i in self._shared_positions(jobs):
+            shared[i], lasting = self._share(jobs[0][i])
+            if not lasting:
+                call_only.append(shared[i])
         held = _holds_futures(jobs)
         waiting = deque(enumerate(jobs))
         results: list = [None] * len(jobs)
@@ -135,7 +142,7 @@ class DaskRunner:
                     lonely_since = self._check_alive(threads, lonely_since)
             return results
         finally:
-            for future in [*running, *shared.values()]:
+            for future in [*running, *call_only]:
                 future.release()
 
     def _threads(self) -> int:
@@ -151,10 +158,32 @@ class DaskRunner:
             return set()
         first = jobs[0]
         return {i for i, value in enumerate(first)
-                if not isinstance(value, (*SMALL, Future)) and all(job[i] is value for job in jobs)}
+                if not _small(value) and not isinstance(value, Future) and all(job[i] is value for job in jobs)}
+
+    def _share(self, value) -> tuple:
+        """The value on the farm, and whether it stays there after this call.
+
+        An object (the scene's geometry) stays while it lives here, so it is sent once
+        however many stages use it. An array (a Jacobi sweep's B) is sent for one call:
+        Dask's zero-copy pickling keeps an array alive as long as the job carrying it,
+        so the array's own life cannot say when to let it go.
+        """
+        key = id(value)
+        if key in self._kept:
+            return self._kept[key], True
+        future = self._send(value)
+        if isinstance(value, np.ndarray):
+            return future, False
+        try:
+            # Forgotten (and so released) before the object's id can name another.
+            weakref.finalize(value, self._kept.pop, key, None)
+        except TypeError:  # no weak references to it
+            return future, False
+        self._kept[key] = future
+        return future, True
 
     def _send(self, value):
-        """The value on the farm, made by a job that carries it, for the jobs of one call.
+        """A job that carries the value and hands it back.
 
         A value sent with ``client.scatter`` cannot be made again: once the workers that
         held it die (and Dask keeps one copy), every job on it is cancelled, and so are
@@ -177,6 +206,12 @@ class DaskRunner:
                             "start workers (python -m goral worker --scheduler ADDRESS) or raise --timeout")
         return lonely_since
 
+
+
+def _small(value) -> bool:
+    """Plain values and frozen dataclasses (settings) travel inside each job."""
+    frozen = dataclasses.is_dataclass(value) and value.__dataclass_params__.frozen
+    return isinstance(value, SMALL) or frozen
 
 
 def _hold(value):

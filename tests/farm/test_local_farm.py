@@ -162,6 +162,13 @@ def test_a_worker_can_live_in_a_blender_python(tmp_path):
             blender.wait(timeout=30)
 
 
+def pin(pid: int, core: int) -> None:
+    """Keep every thread of a process to one core (a process's affinity is per thread,
+    and a Dask worker computes in a thread of its own)."""
+    for thread in Path(f"/proc/{pid}/task").iterdir():
+        os.sched_setaffinity(int(thread.name), {core})
+
+
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores to slow one worker")
 def test_a_slowed_worker_takes_fewer_blocks():
     # Worker 0 shares core 0 with a CPU-burning neighbour (half speed); worker 1 has core 1.
@@ -172,11 +179,11 @@ def test_a_slowed_worker_takes_fewer_blocks():
     try:
         with LocalFarm(workers=2) as farm:
             slow, fast = farm.worker_processes()
-            for pid, core in ((slow.pid, cores[0]), (burner.pid, cores[0]), (fast.pid, cores[1])):
-                os.sched_setaffinity(pid, {core})
             settings = BakeSettings(patch_size=0.05, form_factors=FormFactorSettings(block_rows=8))
             with farm_runner(scheduler=farm.address) as run:
                 run.client.wait_for_workers(2, timeout=60)
+                for pid, core in ((slow.pid, cores[0]), (burner.pid, cores[0]), (fast.pid, cores[1])):
+                    pin(pid, core)
                 names = {address: info["name"] for address, info in
                          run.client.scheduler_info()["workers"].items()}
                 with get_task_stream(run.client) as stream:
@@ -281,8 +288,9 @@ def test_two_bakes_through_one_runner_stay_apart():
     assert not np.array_equal(F1, F2)
 
 
-def test_a_jacobi_bake_leaves_only_f_on_the_farm():
-    # Each sweep sends a new B to the workers; neither it nor the scene outlives its call there.
+def test_a_jacobi_bake_leaves_only_f_and_its_scene_on_the_farm():
+    # Each sweep sends a new B to the workers, which must not outlive its sweep there;
+    # the scene is sent once and stays while the bake that holds it lives.
     settings = BakeSettings(patch_size=0.08, solver="jacobi", form_factors=FormFactorSettings(block_rows=16))
 
     def in_memory(dask_scheduler):
@@ -290,14 +298,18 @@ def test_a_jacobi_bake_leaves_only_f_on_the_farm():
 
     with farm_runner(workers=1) as run:
         result = bake(cornell_box(), settings, run=run)
+        render.render(result.geometry, result.node_irradiance, np.zeros(3), cornell_camera(48, 48), run=run)
         assert result.solution.iterations > 5
         blocks = {handle.key for handle in result.matrix.handles}
         for _ in range(50):  # releases reach the scheduler a moment after the bake returns
             others = [key for key in run.client.run_on_scheduler(in_memory) if key not in blocks]
-            if not others:
+            if len(others) <= 1:
                 break
             time.sleep(0.1)
-    assert others == []
+        sent = [key for key in run.client.run_on_scheduler(lambda dask_scheduler: list(dask_scheduler.tasks))
+                if "-shared-" in key]
+    assert len(others) == 1 and "-shared-" in others[0], others
+    assert len(sent) == 1  # the scene was sent once, for the bake and the render
 
 
 def test_f_held_by_workers_that_all_died_is_made_again_on_a_new_one(in_process):
