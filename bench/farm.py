@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -214,7 +215,10 @@ def overhead(config: dict, farm2: ProductFarm, scenes: dict) -> dict:
         for _ in range(config["startup_repeats"]):
             fresh = PatchGeometry(patches)
             clock = time.perf_counter()
-            future = farm2.client.scatter(fresh, hash=False)
+            future = farm2.runner()._send(fresh)  # as a bake sends its scene: a job carrying it
+            arrived = threading.Event()
+            future.add_done_callback(lambda _: arrived.set())
+            arrived.wait()
             times.append(time.perf_counter() - clock)
             future.release()
         out["scatter"].append({"patches": len(patches), "triangles": len(geometry.triangles),

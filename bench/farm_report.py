@@ -168,7 +168,7 @@ def empty_jobs_table(empty: dict, runner: dict) -> str:
 
 
 def threads_table(threads: dict) -> str:
-    lines = ["Form-factor stage alone (jobs and summaries, fresh geometry so scatter and Embree build "
+    lines = ["Form-factor stage alone (jobs and summaries, fresh geometry so sending it and the Embree build "
              "included), per farm shape (processes × threads); median (min):", "",
              "| scene | 1 × 1 s | 1 × 2 s | 2 × 1 s | S threads | S processes | utilisation 1 × 2 | "
              "utilisation 2 × 1 | gaps per lane 1 × 2 / 2 × 1 s | job s median 1 × 1 / 1 × 2 / 2 × 1 | "
@@ -203,9 +203,10 @@ def overhead_tables(o: dict) -> str:
     for step in steps:
         values = [s[step] for s in o["startup"]]
         lines.append(f"| {step.replace('_', ' ')} | {secs(med(values))} | {secs(min(values))} |")
-    lines += ["", "Scatter of a bake's geometry to the farm (client.scatter, median (min)) and the Embree scene "
+    lines += ["", "Sending a bake's geometry to the farm (the runner's job that carries it, until it is in a "
+              "worker's memory; median (min)) and the Embree scene "
               "each worker builds on first use:", "",
-              "| patches | triangles | pickled MB | scatter s | Embree build s |", "|---:|---:|---:|---:|---:|"]
+              "| patches | triangles | pickled MB | send s | Embree build s |", "|---:|---:|---:|---:|---:|"]
     for s in o["scatter"]:
         lines.append(f"| {s['patches']:,} | {s['triangles']:,} | {s['pickled_bytes'] / 1e6:.2f} | "
                      f"{secs(s['scatter_seconds']['median'])} ({secs(s['scatter_seconds']['min'])}) | "
