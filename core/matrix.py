@@ -27,10 +27,19 @@ def one_blas_thread(job):
     return limited
 
 
+# Rows of F turned to float64 at once for a product: a few at a time stay in cache
+# (twice as fast at n = 10,000 as converting a whole block, bench/farm.py's Jacobi).
+PRODUCT_ROWS = 8
+
+
 @one_blas_thread
 def block_product(block: FormFactorBlock, vectors: np.ndarray) -> np.ndarray:
     """Job: rows of F·X for one block, (r, 3) float64."""
-    return block.matrix.astype(np.float64) @ vectors
+    F = block.matrix
+    out = np.empty((len(F), vectors.shape[1]))
+    for lo in range(0, len(F), PRODUCT_ROWS):
+        out[lo:lo + PRODUCT_ROWS] = F[lo:lo + PRODUCT_ROWS].astype(np.float64) @ vectors
+    return out
 
 
 def block_summary(block: FormFactorBlock) -> tuple[int, int, np.ndarray, int]:

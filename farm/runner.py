@@ -193,7 +193,12 @@ class DaskRunner:
         self._sent += 1
         with warnings.catch_warnings():  # the warning advises scatter, which is the problem
             warnings.filterwarnings("ignore", message="Large object", category=UserWarning)
-            return self.client.submit(_hold, value, key=f"goral-{self.bake_id}-shared-{self._sent}", pure=False)
+            future = self.client.submit(_hold, value, key=f"goral-{self.bake_id}-shared-{self._sent}", pure=False)
+        # Dask places a job only on workers that hold its inputs: with the value on one
+        # worker, every other would wait to steal work. A worker that joins later gets
+        # its copy with the first job it steals.
+        self.client.replicate([future])
+        return future
 
     def _check_alive(self, threads: int, lonely_since: float | None) -> float | None:
         if threads:

@@ -24,9 +24,13 @@ def run_scheduler(host: str = "127.0.0.1", port: int = 8786, security=None, dash
 
 
 async def _scheduler(host, port, security, dashboard, address_file, announce):
+    import dask
     from distributed import Scheduler
 
     protocol = "tls" if security is not None else "tcp"
+    # A bake copies its scene to every worker (DaskRunner._share), so that any of them
+    # can take the next job; the memory manager's ReduceReplicas would drop the copies.
+    dask.config.set({"distributed.scheduler.active-memory-manager.policies": []})
     # Dask serves HTTP diagnostics even without the dashboard, outside TLS: keep it on loopback.
     scheduler = Scheduler(host=f"{protocol}://{host}", port=port, security=security,
                           dashboard=dashboard, dashboard_address="127.0.0.1:8787" if dashboard else "127.0.0.1:0")
