@@ -248,8 +248,9 @@ def break_even(sweep: list[dict], cost: float) -> str:
     points = [(s["patches"], s["jobs"], s["here"]["median"] - s["farm"]["median"]) for s in sweep]
     for (n0, j0, d0), (n1, j1, d1) in zip(points, points[1:]):
         if d0 < cost <= d1:
-            n = n0 + (cost - d0) / (d1 - d0) * (n1 - n0)
-            return f"about {n:.0f} patches, {n / 64:.1f} form-factor jobs of 64 rows"
+            share = (cost - d0) / (d1 - d0)
+            return (f"about {n0 + share * (n1 - n0):.0f} patches, {j0 + share * (j1 - j0):.1f} form-factor "
+                    "jobs (jobs sized by their work, so their count grows as patches²)")
     if points and points[0][2] >= cost:
         return f"below {points[0][0]} patches"
     return f"above {points[-1][0]} patches (not reached in the sweep)"

@@ -15,6 +15,11 @@ from pathlib import Path
 # Job code runs numpy and LAPACK; one BLAS thread per worker keeps results identical
 # whatever the number of workers, and leaves the cores to the workers themselves.
 ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+# Dask's statistical profiler samples every worker thread each 10 ms, and its system
+# monitor wakes each process every 0.5 s; a farm's jobs are numpy and Embree kernels
+# whose profiles tell an operator nothing, and on a machine whose cores all work the
+# wake-ups come out of the jobs (a 2-worker form-factor stage took 8 % longer with both on).
+QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
 
 
 def run_scheduler(host: str = "127.0.0.1", port: int = 8786, security=None, dashboard: bool = False,
@@ -30,7 +35,7 @@ async def _scheduler(host, port, security, dashboard, address_file, announce):
     protocol = "tls" if security is not None else "tcp"
     # A bake copies its scene to every worker (DaskRunner._share), so that any of them
     # can take the next job; the memory manager's ReduceReplicas would drop the copies.
-    dask.config.set({"distributed.scheduler.active-memory-manager.policies": []})
+    dask.config.set({"distributed.scheduler.active-memory-manager.policies": [], **QUIET})
     # Dask serves HTTP diagnostics even without the dashboard, outside TLS: keep it on loopback.
     scheduler = Scheduler(host=f"{protocol}://{host}", port=port, security=security,
                           dashboard=dashboard, dashboard_address="127.0.0.1:8787" if dashboard else "127.0.0.1:0")
@@ -51,8 +56,10 @@ def run_worker(scheduler_address: str, nthreads: int = 1, memory_limit: str | in
 
 
 async def _worker(scheduler_address, nthreads, memory_limit, security, name, announce):
+    import dask
     from distributed import Worker
 
+    dask.config.set(QUIET)
     loopback = scheduler_address.split("://")[-1].startswith(("127.", "localhost", "[::1]"))
     worker = Worker(scheduler_address, nthreads=nthreads, memory_limit=memory_limit, security=security,
                     name=name, host="127.0.0.1" if loopback else None, dashboard_address="127.0.0.1:0")

@@ -71,12 +71,13 @@ async def _knock(address: str, security, timeout: float) -> None:
     await comm.close()
 
 
-# Form-factor blocks a bake needs before a local farm pays for its start-up (~1 s to
-# start and tear down here; bench/farm.py measured the break-even near 700 patches,
-# i.e. about 11 blocks of 64 rows). Other stages' jobs are cheap (render tiles take
-# milliseconds, less than Dask's per-job cost), so they go to a farm only when one was
-# asked for, or when their inputs already live on its workers.
-FARM_MIN_JOBS = 12
+# Form-factor jobs (each ~0.2 s of work, formfactors.JOB_EVALUATIONS) a bake needs before
+# a local farm pays for its start-up: ~1 s to start and tear down here, and bench/farm.py
+# measured the break-even near 680 patches of analytic form factors, 15 jobs. Other
+# stages' jobs are cheap (render tiles take milliseconds, less than Dask's per-job
+# cost), so they go to a farm only when one was asked for, or when their inputs already
+# live on its workers.
+FARM_MIN_JOBS = 16
 HEAVY_JOBS = {"compute_block"}
 
 

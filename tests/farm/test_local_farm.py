@@ -328,3 +328,37 @@ def test_f_held_by_workers_that_all_died_is_made_again_on_a_new_one(in_process):
             replacement.kill()
             replacement.wait()
     assert np.array_equal(F, expected.F)
+
+
+def goral_children() -> list[str]:
+    """Command lines of this process's goral scheduler and worker children still running."""
+    import psutil
+
+    return [" ".join(child.cmdline()) for child in psutil.Process().children(recursive=True)
+            if child.is_running() and "goral" in " ".join(child.cmdline())]
+
+
+def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_for_big_ones(in_process):
+    from goral.farm.session import FARM_MIN_JOBS, OnDemandFarm
+
+    small = BakeSettings(patch_size=0.25)
+    seen = []
+    with OnDemandFarm() as run:
+        bake(cornell_box(), small, run=run, progress=lambda *_: seen.append(goral_children()))
+    assert seen and not any(seen)  # nothing started for a few jobs
+
+    expected, _ = in_process
+    assert len(expected.matrix.handles) >= FARM_MIN_JOBS
+    seen.clear()
+    with OnDemandFarm() as run:
+        result = bake(cornell_box(), SETTINGS, run=run,
+                      progress=lambda stage, done, total: seen.append(goral_children()))
+        F = result.form_factors
+    workers = [line for line in seen[-1] if " worker " in line]
+    assert len(workers) == (os.cpu_count() or 1)  # one worker per core, started for the stage
+    assert np.array_equal(F, expected.F) and np.array_equal(result.corner_radiance, expected.corner_radiance)
+    for _ in range(50):  # torn down with the runner
+        if not goral_children():
+            break
+        time.sleep(0.1)
+    assert goral_children() == []
