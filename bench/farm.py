@@ -145,23 +145,30 @@ def group_cpu(result: dict, grouped, active: str | None) -> None:
         stage["cpu"] = grouped(stage["cpu"], active)
 
 
-def speedup(config: dict, farms: dict, meter, grouped) -> dict:
-    """Section 1: each scene baked and rendered here, on 1 worker and on 2, in rotating order."""
+def speedup(config: dict) -> dict:
+    """Section 1: each scene baked and rendered here, on 1 worker and on 2, in rotating order.
+
+    Each farm bake gets a farm of its own, started before its clock and torn down after,
+    so that no idle farm shares the cores (one took ~4 % of a core in an earlier run)."""
     camera = samples.cornell_camera(*config["resolution"])
     out = {}
     for key, spec in config["scenes"].items():
         size, count, settings = scene_settings(spec)
         log(f"speed-up: {key} scene, {count} patches (patch_size {size}), {spec['method']}, {spec['solver']}")
-        names = ["here", *farms]
+        names = ["here", "farm 1", "farm 2"]
         runs = {name: [] for name in names}
         for repeat in range(spec["repeats"]):
             for name in names[repeat % len(names):] + names[:repeat % len(names)]:
-                farm = farms.get(name)
-                result = bake_and_render(samples.cornell_box(), settings, camera,
-                                         farm.runner() if farm else run_here,
-                                         farm.client if farm else None, meter,
-                                         lane_count(farm.client) if farm else 1)
-                group_cpu(result, grouped, name if farm else None)
+                if name == "here":
+                    meter, grouped = meter_for({})
+                    result = bake_and_render(samples.cornell_box(), settings, camera, run_here, None, meter)
+                    group_cpu(result, grouped, None)
+                else:
+                    with ProductFarm(int(name.split()[1])) as farm:
+                        meter, grouped = meter_for({name: farm})
+                        result = bake_and_render(samples.cornell_box(), settings, camera, farm.runner(),
+                                                 farm.client, meter, lane_count(farm.client))
+                        group_cpu(result, grouped, name)
                 runs[name].append(result)
                 log(f"  {name}: " + ", ".join(f"{k} {v:.3f}" for k, v in result["seconds"].items()))
         out[key] = {"patch_size": size, "patches": count, "settings": _settings(settings, count),
@@ -368,14 +375,14 @@ def main(argv: list[str] | None = None) -> int:
     results: dict = {"command": shlex.join([os.path.relpath(sys.executable), *sys.argv]),
                      "quick": args.quick, "config": config, "paper_table_2": PAPER_TABLE_2}
 
+    results["speedup"] = speedup(config)
+    loads["after_speedup"] = os.getloadavg()
+    save(args.out, results)
+
     with ExitStack() as stack:
         farms = {"farm 1": stack.enter_context(ProductFarm(1)), "farm 2": stack.enter_context(ProductFarm(2))}
         results["product_farm_startup"] = {k: f.startup for k, f in farms.items()}
-        meter, grouped = meter_for(farms)
         results["empty_jobs"] = {k: empty_jobs(f.runner(), f.client) for k, f in farms.items()}
-        results["speedup"] = speedup(config, farms, meter, grouped)
-        loads["after_speedup"] = os.getloadavg()
-        save(args.out, results)
 
         threaded = stack.enter_context(Cluster(1, nthreads=2))
         shapes = {"1 × 1": farms["farm 1"], "1 × 2": threaded, "2 × 1": farms["farm 2"]}
