@@ -169,6 +169,9 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _run_bake(args: argparse.Namespace) -> int:
     from .addon.headless import BakeOptions, bake_file
+    from .farm.services import keep_freed_memory
+
+    keep_freed_memory()  # this process does the in-process stages
 
     if args.aa is not None and args.aa < 1:
         raise GoralError(f"--aa must be at least 1, got {args.aa}")

@@ -8,6 +8,7 @@ killing it loses exactly that worker, and any Python process that can import ``g
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import os
 import signal
 from pathlib import Path
@@ -19,6 +20,7 @@ ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", 
 # monitor wakes each process every 0.5 s; a farm's jobs are numpy and Embree kernels
 # whose profiles tell an operator nothing, and on a machine whose cores all work the
 # wake-ups come out of the jobs (a 2-worker form-factor stage took 8 % longer with both on).
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
 QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
 
 
@@ -48,10 +50,28 @@ async def _scheduler(host, port, security, dashboard, address_file, announce):
         await _until_stopped(scheduler)
 
 
+def keep_freed_memory() -> None:
+    """Let glibc keep freed memory for reuse instead of handing it back to the system.
+
+    A job makes arrays of a few megabytes by the thousand; glibc maps each of them anew
+    until its adaptive thresholds catch up, and every fresh page is a fault: a form-factor
+    job in a fresh process ran 12 % slower than with these thresholds. Called by the
+    processes that work for Goral (a worker, the command line), never by the add-on in
+    an artist's Blender.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc: nothing to tune
+        return
+    libc.mallopt(M_MMAP_THRESHOLD, 64 << 20)  # arrays up to 64 MiB come from the heap
+    libc.mallopt(M_TRIM_THRESHOLD, 128 << 20)  # and stay there until 128 MiB lie free
+
+
 def run_worker(scheduler_address: str, nthreads: int = 1, memory_limit: str | int = "4GiB",
                security=None, name: str | None = None, announce=print) -> None:
     """Run one worker in this very process until the scheduler goes away or it is stopped."""
     os.environ.update(ONE_THREAD)
+    keep_freed_memory()
     asyncio.run(_worker(scheduler_address, nthreads, memory_limit, security, name, announce))
 
 
