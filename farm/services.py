@@ -55,7 +55,7 @@ def keep_freed_memory() -> None:
 
     A job makes arrays of a few megabytes by the thousand; glibc maps each of them anew
     until its adaptive thresholds catch up, and every fresh page is a fault: a form-factor
-    job in a fresh process ran 12 % slower than with these thresholds. Called by the
+    job in a fresh process ran 15 % slower than with these thresholds. Called by the
     processes that work for Goral (a worker, the command line), never by the add-on in
     an artist's Blender.
     """
