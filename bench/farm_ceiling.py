@@ -40,18 +40,24 @@ def child(patch_size: float, method: str, rays: int, blocks: list[int]) -> None:
 
 def run_together(count: int, patch_size: float, method: str, rays: int, blocks: list[int]) -> list[float]:
     """Start ``count`` children on the same blocks, release them at once; their compute seconds."""
-    arguments = [sys.executable, str(Path(__file__).resolve()), str(patch_size), method, str(rays),
-                 ",".join(map(str, blocks))]
-    children = [subprocess.Popen(arguments, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    command = [sys.executable, str(Path(__file__).resolve()), str(patch_size), method, str(rays),
+               ",".join(map(str, blocks))]
+    return [report["seconds"] for report in release_together(count, command)]
+
+
+def release_together(count: int, command: list[str]) -> list[dict]:
+    """``count`` one-thread children of ``command``, each printing ``ready`` then waiting for a
+    line on stdin, released at once; the JSON line each prints when done."""
+    children = [subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                                  env={**os.environ, **ONE_THREAD}) for _ in range(count)]
     try:
         for process in children:
             if process.stdout.readline().strip() != "ready":
-                raise RuntimeError("a ceiling child failed before it was ready")
+                raise RuntimeError("a child failed before it was ready")
         for process in children:
             process.stdin.write("go\n")
             process.stdin.flush()
-        return [json.loads(process.stdout.readline())["seconds"] for process in children]
+        return [json.loads(process.stdout.readline()) for process in children]
     finally:
         for process in children:
             process.wait(timeout=600)

@@ -16,11 +16,12 @@ from pathlib import Path
 # Job code runs numpy and LAPACK; one BLAS thread per worker keeps results identical
 # whatever the number of workers, and leaves the cores to the workers themselves.
 ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
 # Dask's statistical profiler samples every worker thread each 10 ms, and its system
 # monitor wakes each process every 0.5 s; a farm's jobs are numpy and Embree kernels
 # whose profiles tell an operator nothing, and on a machine whose cores all work the
-# wake-ups come out of the jobs (a 2-worker form-factor stage took 8 % longer with both on).
-M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+# wake-ups come out of the jobs (a 2-worker form-factor stage took 2–8 % longer with
+# both on, bench/farm_probes.py).
 QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
 
 
@@ -55,9 +56,9 @@ def keep_freed_memory() -> None:
 
     A job makes arrays of a few megabytes by the thousand; glibc maps each of them anew
     until its adaptive thresholds catch up, and every fresh page is a fault: a form-factor
-    job in a fresh process ran 15 % slower than with these thresholds. Called by the
-    processes that work for Goral (a worker, the command line), never by the add-on in
-    an artist's Blender.
+    job in a fresh process ran 15 % slower than with these thresholds (bench/farm_probes.py).
+    Called by the processes that work for Goral (a worker, the command line), never by
+    the add-on in an artist's Blender.
     """
     try:
         libc = ctypes.CDLL("libc.so.6")
