@@ -204,6 +204,24 @@ def test_an_open_scheduler_without_tls_refuses_to_start():
     assert last.startswith("goral: error:") and "remote code execution" in last and "--tls-dir" in last
 
 
+def test_the_scheduler_serves_its_dashboard_on_loopback_when_asked(tmp_path):
+    import urllib.request
+
+    scheduler = subprocess.Popen([sys.executable, "-m", "goral", "scheduler", "--port", "0", "--dashboard"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for line in scheduler.stdout:
+            if "dashboard" in line and "goral:" in line:
+                break
+        assert "dashboard at http://127.0.0.1:" in line, line
+        url = line.split("dashboard at ", 1)[1].strip()
+        with urllib.request.urlopen(url, timeout=30) as page:
+            assert page.status == 200 and b"Dask" in page.read()
+    finally:
+        scheduler.terminate()
+        scheduler.wait(timeout=30)
+
+
 def test_farm_certs_command_writes_a_ca_and_three_identities(tmp_path):
     done = subprocess.run([sys.executable, "-m", "goral", "farm-certs", str(tmp_path / "tls")],
                           capture_output=True, text=True, timeout=60)
