@@ -28,8 +28,8 @@ def write_certificates(folder: Path) -> Path:
     return folder
 
 
-class Cluster:
-    """A LocalFarm of ``workers`` processes × ``nthreads`` threads and a client to it.
+class Cluster(LocalFarm):
+    """A LocalFarm of ``workers`` processes × ``nthreads`` threads, with a client to it.
 
     Parameters
     ----------
@@ -39,10 +39,9 @@ class Cluster:
 
     def __init__(self, workers: int, nthreads: int = 1, tls_dir: Path | None = None,
                  memory_limit: str = "4GiB"):
-        self.workers, self.nthreads, self.tls_dir = workers, nthreads, tls_dir
-        self.farm = LocalFarm(workers, memory_limit=memory_limit, nthreads=nthreads, tls_dir=tls_dir)
+        super().__init__(workers, memory_limit=memory_limit, nthreads=nthreads, tls_dir=tls_dir)
+        self.tls_dir = tls_dir
         self.client = None
-        self.address: str | None = None
         self.startup: dict = {}
 
     @property
@@ -50,26 +49,15 @@ class Cluster:
         protocol = "tls" if self.tls_dir else "tcp"
         return f"{self.workers} proc × {self.nthreads} thr, {protocol}"
 
-    def __enter__(self) -> Cluster:
-        try:
-            self.start()
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def start(self) -> None:
+    def start(self) -> str:
         """Start the processes and connect a client; ``startup`` gets the seconds of each step."""
         from distributed import Client
 
         clock = time.perf_counter()
-        self.address = self.farm.start()
+        address = super().start()
         scheduler_ready = time.perf_counter()
         security = None if self.tls_dir is None else security_for("client", self.tls_dir)
-        self.client = Client(self.address, security=security, timeout=START_TIMEOUT, set_as_default=False)
+        self.client = Client(address, security=security, timeout=START_TIMEOUT, set_as_default=False)
         connected = time.perf_counter()
         self.client.wait_for_workers(self.workers, timeout=START_TIMEOUT)
         workers_ready = time.perf_counter()
@@ -77,6 +65,7 @@ class Cluster:
         checked = time.perf_counter()
         self.startup = {"scheduler_ready": scheduler_ready - clock, "client_connected": connected - clock,
                         "workers_ready": workers_ready - clock, "code_checked": checked - clock}
+        return address
 
     def runner(self) -> DaskRunner:
         """A fresh runner: its own bake id, so no job key of an earlier bake is reused."""
@@ -86,7 +75,7 @@ class Cluster:
         if self.client is not None:
             self.client.close()
             self.client = None
-        self.farm.close()
+        super().close()
 
 
 def farm_pids(client) -> dict[str, int]:
