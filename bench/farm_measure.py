@@ -54,6 +54,9 @@ class Recorder:
         return self._timed("keep", function.__name__, len(jobs),
                            lambda: self.runner.keep(function, jobs, self._ticker(on_done)))
 
+    def groups(self, handles):
+        return self.runner.groups(handles)
+
     def fetch(self, handles):
         return self._timed("fetch", "fetch", len(handles), lambda: self.runner.fetch(handles))
 

@@ -27,7 +27,8 @@ class Here:
 
     ``run(function, jobs, on_done)`` returns results in job order, calling on_done(count
     finished) as jobs end; ``keep`` returns handles to results left where the jobs ran
-    (here: the results), ``fetch`` brings kept results back, ``release`` lets them go.
+    (here: the results), ``groups`` says which handles live together (so one job can
+    take each group), ``fetch`` brings kept results back, ``release`` lets them go.
     The farm's runner offers the same on Dask workers.
     """
 
@@ -41,6 +42,10 @@ class Here:
         return results
 
     keep = __call__
+
+    def groups(self, handles: Sequence) -> list[list[int]]:
+        """Handles that live together, as index lists (here: all of them)."""
+        return [list(range(len(handles)))] if len(handles) else []
 
     def fetch(self, handles: Sequence) -> list:
         return list(handles)

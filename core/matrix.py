@@ -33,13 +33,17 @@ PRODUCT_ROWS = 8
 
 
 @one_blas_thread
-def block_product(block: FormFactorBlock, vectors: np.ndarray) -> np.ndarray:
-    """Job: rows of F·X for one block, (r, 3) float64."""
-    F = block.matrix
-    out = np.empty((len(F), vectors.shape[1]))
-    for lo in range(0, len(F), PRODUCT_ROWS):
-        out[lo:lo + PRODUCT_ROWS] = F[lo:lo + PRODUCT_ROWS].astype(np.float64) @ vectors
-    return out
+def block_product(vectors: np.ndarray, *blocks: FormFactorBlock) -> list[np.ndarray]:
+    """Job: rows of F·X for each of some blocks, (r, 3) float64 each.
+
+    A block's rows come out the same whichever blocks share its job."""
+    products = []
+    for block in blocks:
+        out = np.empty((len(block.matrix), vectors.shape[1]))
+        for lo in range(0, len(block.matrix), PRODUCT_ROWS):
+            out[lo:lo + PRODUCT_ROWS] = block.matrix[lo:lo + PRODUCT_ROWS].astype(np.float64) @ vectors
+        products.append(out)
+    return products
 
 
 def block_summary(block: FormFactorBlock) -> tuple[int, int, np.ndarray, int]:
@@ -86,8 +90,13 @@ class BlockMatrix:
     size: int
 
     def product(self, vectors: np.ndarray) -> np.ndarray:
-        """F·X for X (n, 3), block by block next to the blocks; (n, 3) float64."""
-        rows = self.run(block_product, [(handle, vectors) for handle in self.handles])
+        """F·X for X (n, 3), one job where each group of blocks lives; (n, 3) float64."""
+        groups = self.run.groups(self.handles)
+        parts = self.run(block_product, [(vectors, *(self.handles[i] for i in group)) for group in groups])
+        rows = [None] * len(self.handles)
+        for group, products in zip(groups, parts):
+            for i, product in zip(group, products):
+                rows[i] = product
         return np.concatenate(rows, axis=0) if rows else np.zeros((0, vectors.shape[1]))
 
     def summaries(self) -> tuple[np.ndarray, int]:

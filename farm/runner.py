@@ -82,6 +82,18 @@ class DaskRunner:
 
         return [self.client.gather(h) if isinstance(h, Future) else h for h in handles]
 
+    def groups(self, handles: Sequence) -> list[list[int]]:
+        """Indices of the handles, grouped by the worker holding each result (one round trip)."""
+        from distributed import Future
+
+        futures = [h for h in handles if isinstance(h, Future)]
+        holders = self.client.who_has(futures) if futures else {}
+        by_worker: dict = {}
+        for i, handle in enumerate(handles):
+            where = holders.get(handle.key) if isinstance(handle, Future) else None
+            by_worker.setdefault(min(where) if where else None, []).append(i)
+        return list(by_worker.values())
+
     def release(self, handles: Sequence) -> None:
         from distributed import Future
 

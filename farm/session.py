@@ -106,6 +106,11 @@ class OnDemandFarm:
     def keep(self, function, jobs, on_done=None) -> list:
         return self._for(function, jobs).keep(function, jobs, on_done)
 
+    def groups(self, handles) -> list[list[int]]:
+        from ..core.bake import run_here
+
+        return (self._runner or run_here).groups(handles)
+
     def fetch(self, handles) -> list:
         from ..core.bake import run_here
 
