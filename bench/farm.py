@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import json
-import math
 import os
 import pickle
 import shlex
@@ -90,10 +89,9 @@ def scene_settings(spec: dict) -> tuple[float, int, BakeSettings]:
 
 
 class ProductFarm:
-    """The farm a bake gets from ``farm_runner(workers=N)``, kept up for many bakes.
+    """The farm a bake gets from ``farm_runner(workers=N)``, kept up for as long as asked.
 
-    Each bake gets a fresh DaskRunner on its client: a runner reused for a second bake
-    would hand back the first bake's jobs (keys are per runner, see the doc's anomalies).
+    Each bake gets a fresh DaskRunner on its client, as each bake of the command line does.
     """
 
     def __init__(self, workers: int):
