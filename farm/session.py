@@ -73,7 +73,7 @@ async def _knock(address: str, security, timeout: float) -> None:
 
 # Form-factor jobs (each ~0.2 s of work, formfactors.JOB_EVALUATIONS) a bake needs before
 # a local farm pays for its start-up: ~1 s to start and tear down here, and bench/farm.py
-# measured the break-even near 680 patches of analytic form factors, 15 jobs. Other
+# measured the break-even at 633–702 patches of analytic form factors, 13–16 jobs. Other
 # stages' jobs are cheap (render tiles take milliseconds, less than Dask's per-job
 # cost), so they go to a farm only when one was asked for, or when their inputs already
 # live on its workers.
@@ -107,19 +107,19 @@ class OnDemandFarm:
         return self._for(function, jobs).keep(function, jobs, on_done)
 
     def groups(self, handles) -> list[list[int]]:
-        from ..core.bake import run_here
-
-        return (self._runner or run_here).groups(handles)
+        return self._holder().groups(handles)
 
     def fetch(self, handles) -> list:
-        from ..core.bake import run_here
-
-        return (self._runner or run_here).fetch(handles)
+        return self._holder().fetch(handles)
 
     def release(self, handles) -> None:
+        self._holder().release(handles)
+
+    def _holder(self):
+        """The runner that holds kept results: the farm once started, else this process."""
         from ..core.bake import run_here
 
-        (self._runner or run_here).release(handles)
+        return self._runner or run_here
 
     def _for(self, function, jobs):
         """The farm for heavy stages big enough to pay for it, and for jobs whose inputs
