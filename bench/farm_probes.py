@@ -9,7 +9,9 @@ Writes farm_probes.json to --out; docs/benchmarks.md ("What each change bought")
 - quiet: a fresh 2-worker local farm's form-factor stage (1k) with Dask's profiler and 0.5 s
   system monitor as Dask ships them, and as `services.QUIET` sets them;
 - malloc: a fresh process computing 12 blocks of the 1k scene, as started and after
-  `services.keep_freed_memory()`.
+  `services.keep_freed_memory()`;
+- products: one F·B product job on a 256 × 10,000 block, converting `matrix.PRODUCT_ROWS`
+  rows to float64 at a time against the whole block at once.
 Every probe alternates its variants, so each pair of timings is taken side by side.
 """
 
@@ -145,13 +147,38 @@ def malloc(repeats: int) -> dict:
     return runs
 
 
+def products(repeats: int) -> dict:
+    """Seconds of one block_product on a 10k-wide block, by rows converted at a time."""
+    import numpy as np
+
+    from goral.core import matrix
+    from goral.core.formfactors import FormFactorBlock
+
+    rng = np.random.default_rng(0)
+    block = FormFactorBlock(0, 256, rng.random((256, 10_000), dtype=np.float32), np.zeros(256, np.float32), 0)
+    vectors = rng.random((10_000, 3))
+    chosen, runs = matrix.PRODUCT_ROWS, {}
+    for _ in range(repeats):
+        for rows in (chosen, 256):
+            matrix.PRODUCT_ROWS = rows
+            matrix.block_product(vectors, block)  # warm
+            clock = time.perf_counter()
+            for _ in range(20):
+                matrix.block_product(vectors, block)
+            runs.setdefault(f"{rows} rows", []).append((time.perf_counter() - clock) / 20)
+    matrix.PRODUCT_ROWS = chosen
+    print("products, ms", {k: round(1e3 * statistics.median(v), 3) for k, v in runs.items()}, flush=True)
+    return runs
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out/bench"), help="directory for farm_probes.json")
     parser.add_argument("--repeats", type=int, default=3, help="alternations of each probe")
     args = parser.parse_args(argv)
     results = {"command": " ".join([os.path.relpath(sys.executable), *sys.argv]),
-               "chunks": chunks(args.repeats), "quiet": quiet(args.repeats + 1), "malloc": malloc(args.repeats)}
+               "chunks": chunks(args.repeats), "quiet": quiet(args.repeats + 1), "malloc": malloc(args.repeats),
+               "products": products(args.repeats)}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "farm_probes.json").write_text(json.dumps(results, indent=2) + "\n")
     return 0

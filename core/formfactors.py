@@ -13,7 +13,7 @@ from .sampling import cosine_directions, job_rng, shuffled_strata
 
 # Point-to-polygon evaluations held in memory at once (each carries an 8-corner polygon),
 # and hemisphere rays traced at once: small enough for the arrays to stay in cache, which
-# made a job 25 % faster (bench/farm_probes.py).
+# made a job 23–26 % faster (bench/farm_probes.py).
 CHUNK = 1 << 13
 RAY_CHUNK = 1 << 14
 # The work in one job when block_rows is left to Goral: ~0.2 s here, so Dask's few

@@ -28,7 +28,7 @@ def one_blas_thread(job):
 
 
 # Rows of F turned to float64 at once for a product: a few at a time stay in cache
-# (twice as fast at n = 10,000 as converting a whole block, bench/farm.py's Jacobi).
+# (twice as fast at n = 10,000 as converting a whole block, bench/farm_probes.py).
 PRODUCT_ROWS = 8
 
 

@@ -20,8 +20,8 @@ M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (mallo
 # Dask's statistical profiler samples every worker thread each 10 ms, and its system
 # monitor wakes each process every 0.5 s; a farm's jobs are numpy and Embree kernels
 # whose profiles tell an operator nothing, and on a machine whose cores all work the
-# wake-ups come out of the jobs (a 2-worker form-factor stage took 2–8 % longer with
-# both on, bench/farm_probes.py).
+# wake-ups come out of the jobs (a 2-worker form-factor stage took 1–8 % longer with
+# both on over three probes, bench/farm_probes.py).
 QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
 
 
@@ -56,7 +56,7 @@ def keep_freed_memory() -> None:
 
     A job makes arrays of a few megabytes by the thousand; glibc maps each of them anew
     until its adaptive thresholds catch up, and every fresh page is a fault: a form-factor
-    job in a fresh process ran 15 % slower than with these thresholds (bench/farm_probes.py).
+    job in a fresh process ran 14–15 % slower than with these thresholds (bench/farm_probes.py).
     Called by the processes that work for Goral (a worker, the command line), never by
     the add-on in an artist's Blender.
     """
