@@ -104,6 +104,20 @@ def _run_demo(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+_UNITS = {"": 1, "b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "kib": 2**10, "mib": 2**20, "gib": 2**30,
+          "tb": 10**12, "tib": 2**40}
+
+
+def _size(text: str) -> int:
+    """A memory size such as 4GiB, 800MiB or 2.5GB, in bytes."""
+    import re
+
+    found = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([a-zA-Z]*)\s*", text)
+    if not found or found.group(2).lower() not in _UNITS or float(found.group(1)) <= 0:
+        raise argparse.ArgumentTypeError(f"memory size must look like 4GiB or 800MiB, got {text!r}")
+    return int(float(found.group(1)) * _UNITS[found.group(2).lower()])
+
+
 def _resolution(text: str) -> tuple[int, int]:
     try:
         width, height = (int(part) for part in text.lower().split("x"))
@@ -142,10 +156,22 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: from --quality, 1/24 of the scene's diagonal for medium)")
     parser.add_argument("--aa", type=int, metavar="N",
                         help="anti-aliasing: N×N samples per pixel (default: from --quality, 2 for medium)")
+    parser.add_argument("--method", choices=("auto", "dense", "sparse"), default="auto",
+                        help="light transport: dense is the full form-factor matrix (n² memory), sparse "
+                        "samples each row with rays (memory and time about linear in the scene); auto "
+                        "chooses from the patch count and the memory budget (default: %(default)s)")
+    parser.add_argument("--rays", type=int, metavar="N",
+                        help="rays per patch of the sparse method (default: from --quality, 256 for medium)")
+    parser.add_argument("--gather-rays", type=int, metavar="N",
+                        help="rays per shading point of the final gather that colours corners and pixels; "
+                        "0 shows patch values averaged instead (default: from --quality, 256 for medium)")
+    parser.add_argument("--memory-budget", type=_size, metavar="SIZE",
+                        help="memory the bake may take, e.g. 4GiB or 800MiB; a bigger bake is refused "
+                        "before it starts (default: half of the memory free now)")
     parser.add_argument("--form-factors", choices=("analytic", "hemisphere"), default="analytic",
-                        help="form-factor method (default: %(default)s)")
-    parser.add_argument("--solver", choices=("lu", "jacobi", "gauss_seidel", "progressive"), default="lu",
-                        help="radiosity solver (default: %(default)s)")
+                        help="form-factor method of the dense method (default: %(default)s)")
+    parser.add_argument("--solver", choices=("lu", "jacobi", "gauss_seidel", "progressive"),
+                        help="radiosity solver of the dense method (default: lu; sparse uses jacobi)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of every job (default: %(default)s)")
     parser.add_argument("--frame", type=int, help="frame to bake (default: the scene's current frame)")
     cache = parser.add_mutually_exclusive_group()
@@ -177,15 +203,20 @@ def _run_bake(args: argparse.Namespace) -> int:
         raise GoralError(f"--aa must be at least 1, got {args.aa}")
     if args.patch_size is not None and not args.patch_size > 0:
         raise GoralError(f"--patch-size must be a positive number of metres, got {args.patch_size}")
+    for flag, value, least in (("--rays", args.rays, 1), ("--gather-rays", args.gather_rays, 0)):
+        if value is not None and value < least:
+            raise GoralError(f"{flag} must be at least {least}, got {value}")
     options = BakeOptions(input=args.scene, output=args.output, renders=args.render,
                           resolution=args.resolution, quality=args.quality, patch_size=args.patch_size,
-                          aa=args.aa, form_factors=args.form_factors, solver=args.solver, seed=args.seed,
+                          aa=args.aa, method=args.method, rays=args.rays, gather_rays=args.gather_rays,
+                          memory_budget=args.memory_budget, form_factors=args.form_factors,
+                          solver=args.solver, seed=args.seed,
                           frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report,
                           bake_copies=args.bake_copies, scheduler=args.scheduler, workers=args.workers,
                           tls_dir=args.tls_dir, timeout=args.timeout)
     progress = ProgressPrinter(quiet=args.quiet)
     report = bake_file(options, progress=progress, warn=lambda m: print(f"goral: warning: {m}", file=sys.stderr))
-    progress.note(f"baked {report['patches']} patches, {report['rays']} rays; form-factor cache "
+    progress.note(f"baked {report['patches']} patches ({report['method']}), {report['rays']} rays; form-factor cache "
                   f"{report['form_factor_cache']}; solve {report['solver']['method']} residual "
                   f"{report['solver']['residual']:.1e}")
     return EXIT_OK

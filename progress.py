@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
-STAGE_NAMES = {"form_factors": "form factors", "render": "render"}
+STAGE_NAMES = {"form_factors": "form factors", "gather": "final gather", "render": "render"}
 
 
 class ProgressPrinter:

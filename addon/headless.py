@@ -30,10 +30,12 @@ from .writeback import write_back, write_copies
 
 # Quality presets. Patch size is a fraction of the scene's bounding-box diagonal, so a
 # preset suits a room and a tabletop alike; --patch-size gives metres instead.
+# samples: analytic points per patch edge (dense); rays: per patch (sparse); gather:
+# rays per shading node of the final gather.
 QUALITY = {
-    "draft": {"patch_fraction": 1 / 12, "samples": 1, "tolerance": 1e-3, "aa": 1},
-    "medium": {"patch_fraction": 1 / 24, "samples": 2, "tolerance": 1e-4, "aa": 2},
-    "high": {"patch_fraction": 1 / 48, "samples": 3, "tolerance": 1e-6, "aa": 4},
+    "draft": {"patch_fraction": 1 / 12, "samples": 1, "rays": 64, "gather": 64, "tolerance": 1e-3, "aa": 1},
+    "medium": {"patch_fraction": 1 / 24, "samples": 2, "rays": 256, "gather": 256, "tolerance": 1e-4, "aa": 2},
+    "high": {"patch_fraction": 1 / 48, "samples": 3, "rays": 1024, "gather": 1024, "tolerance": 1e-6, "aa": 4},
 }
 
 
@@ -52,8 +54,12 @@ class BakeOptions:
     quality: str = "medium"
     patch_size: float | None = None
     aa: int | None = None
+    method: str = "auto"
+    rays: int | None = None
+    gather_rays: int | None = None
+    memory_budget: int | None = None
     form_factors: str = "analytic"
-    solver: str = "lu"
+    solver: str | None = None
     seed: int = 0
     frame: int | None = None
     cache: Path | None = None
@@ -119,9 +125,11 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
 
     cache = FormFactorCache(options.cache) if options.use_cache else None
     with _runner(options) as run:
-        result = core_bake.bake(exported.scene, settings, run=run, progress=progress, cache=cache)
+        result = core_bake.bake(exported.scene, settings, run=run, progress=progress, cache=cache,
+                                announce=getattr(progress, "note", None))
         seconds["form_factors"] = result.seconds["form_factors"] if result.cache_status != "hit" else 0.0
         seconds["solve"] = result.seconds["solve"]
+        seconds["gather"] = result.seconds["gather"]
         _stage_done(progress, "solve")
 
         clock = time.perf_counter()
@@ -168,9 +176,12 @@ def _settings(options: BakeOptions, scene, unit_scale: float):
     else:
         extent = np.ptp(scene.vertices, axis=0)
         patch_size = float(np.linalg.norm(extent)) * preset["patch_fraction"]
-    ff = FormFactorSettings(method=options.form_factors, samples=preset["samples"], seed=options.seed)
-    settings = core_bake.BakeSettings(patch_size=patch_size, form_factors=ff, solver=options.solver,
-                                      tolerance=preset["tolerance"])
+    ff = FormFactorSettings(method=options.form_factors, samples=preset["samples"],
+                            rays=options.rays or preset["rays"], seed=options.seed)
+    gather_rays = preset["gather"] if options.gather_rays is None else options.gather_rays
+    settings = core_bake.BakeSettings(patch_size=patch_size, method=options.method, form_factors=ff,
+                                      solver=options.solver, tolerance=preset["tolerance"],
+                                      gather_rays=gather_rays, memory_budget=options.memory_budget)
     return settings, options.aa or preset["aa"]
 
 
@@ -197,8 +208,9 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
         "blender_version": bpy.app.version_string,
         "patches": len(patches),
         "rays": int(result.rays),
-        "stages": {k: float(seconds.get(k, 0.0)) for k in ("export", "form_factors", "solve", "render",
-                                                           "writeback")},
+        "method": result.method,
+        "stages": {k: float(seconds.get(k, 0.0)) for k in ("export", "form_factors", "solve", "gather",
+                                                           "render", "writeback")},
         "solver": {"method": result.solution.method, "iterations": int(result.solution.iterations),
                    "residual": float(result.solution.residual)},
         "form_factor_cache": result.cache_status,

@@ -10,7 +10,7 @@ Writes farm_probes.json to --out; docs/benchmarks.md ("What each change bought")
   system monitor as Dask ships them, and as `services.QUIET` sets them;
 - malloc: a fresh process computing 12 blocks of the 1k scene, as started and after
   `services.keep_freed_memory()`;
-- products: one F·B product job on a 256 × 10,000 block, converting `matrix.PRODUCT_ROWS`
+- products: one F·B product job on a 256 × 10,000 block, converting `formfactors.PRODUCT_ROWS`
   rows to float64 at a time against the whole block at once.
 Every probe alternates its variants, so each pair of timings is taken side by side.
 """
@@ -151,22 +151,22 @@ def products(repeats: int) -> dict:
     """Seconds of one block_product on a 10k-wide block, by rows converted at a time."""
     import numpy as np
 
-    from goral.core import matrix
+    from goral.core import formfactors, matrix
     from goral.core.formfactors import FormFactorBlock
 
     rng = np.random.default_rng(0)
     block = FormFactorBlock(0, 256, rng.random((256, 10_000), dtype=np.float32), np.zeros(256, np.float32), 0)
     vectors = rng.random((10_000, 3))
-    chosen, runs = matrix.PRODUCT_ROWS, {}
+    chosen, runs = formfactors.PRODUCT_ROWS, {}
     for _ in range(repeats):
         for rows in (chosen, 256):
-            matrix.PRODUCT_ROWS = rows
+            formfactors.PRODUCT_ROWS = rows
             matrix.block_product(vectors, block)  # warm
             clock = time.perf_counter()
             for _ in range(20):
                 matrix.block_product(vectors, block)
             runs.setdefault(f"{rows} rows", []).append((time.perf_counter() - clock) / 20)
-    matrix.PRODUCT_ROWS = chosen
+    formfactors.PRODUCT_ROWS = chosen
     print("products, ms", {k: round(1e3 * statistics.median(v), 3) for k, v in runs.items()}, flush=True)
     return runs
 

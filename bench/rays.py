@@ -23,7 +23,7 @@ from stages import summary
 # (with their hemisphere clipping) and the two samplers of ray ends.
 WORK = {"point_to_polygons": "point-to-polygon integrals",
         "_stratified_pairs": "sampling: stratified targets",
-        "_hemisphere_rays": "sampling: sky rays"}
+        "hemisphere_rays": "sampling: sky rays"}
 # Timed too, but inside point_to_polygons: shown as a share of it, not summed.
 INNER = {"_clip_above": "of which: clipping polygons to the hemisphere"}
 

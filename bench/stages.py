@@ -81,9 +81,11 @@ def measure(scene: Scene, patch_size: float, resolution: tuple[int, int],
                     "form_factors", f"{rays:,} rays"))
 
     settings = BakeSettings()
+    lights = lighting.DirectLights(scene.lamps, scene.area_emitters, lighting.face_emitters(baked.checked),
+                                   scene.sky)
     seconds, _ = timed(lambda: lighting.direct_irradiance(
-        baked.geometry, scene.lamps, scene.area_emitters, scene.sky, baked.escape, 0, len(patches),
-        settings.light_samples, settings.form_factors.seed), repeats)
+        baked.geometry, lights, baked.escape, 0, len(patches), settings.light_samples,
+        settings.form_factors.seed), repeats)
     rows.append(row("direct light", "lamps, emitters, sky", seconds, None,
                     f"{len(scene.lamps)} lamps, {len(scene.area_emitters)} area emitters; "
                     "in bake's 'solve' seconds"))

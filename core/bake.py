@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
 
-from . import formfactors, lighting, shading, solvers
+from . import formfactors, gather, lighting, methods, shading, solvers, sparse
 from .cache import FormFactorCache, cache_key
 from .errors import CacheError, SceneError
 from .formfactors import FormFactorSettings
@@ -17,7 +16,7 @@ from .matrix import BlockMatrix
 from .matrix import solve as solve_blocks
 from .geometry import PatchGeometry
 from .patches import Patches, subdivide
-from .scene import CheckedScene, Scene, check
+from .scene import AreaEmitters, CheckedScene, Scene, check
 
 Progress = Callable[[str, int, int], None]
 
@@ -65,19 +64,28 @@ class BakeSettings:
     Attributes
     ----------
     patch_size : largest patch edge, world metres
-    form_factors : how F is computed (and cached)
-    solver : "lu", "jacobi", "gauss_seidel" or "progressive"
+    method : light transport, "dense", "sparse" or "auto" (see ``methods``)
+    form_factors : how F is computed (and cached); ``sparse`` casts ``rays`` per patch
+    solver : "lu", "jacobi", "gauss_seidel" or "progressive" for dense (None: "lu");
+        sparse solves by Jacobi sweeps next to its rows (None or "jacobi")
     tolerance : relative residual at which iterative solvers stop
-    reciprocity : average A_i F_ij and A_j F_ji before solving
+    reciprocity : average A_i F_ij and A_j F_ji before solving (dense)
     light_samples : points per patch edge for lamps and area emitters
+    gather_rays : rays per shading node of the final gather; 0 shows patch values
+        averaged at the nodes instead
+    memory_budget : bytes a bake may take (None: half the free memory); a bigger bake
+        is refused before it starts
     """
 
     patch_size: float = 0.1
+    method: str = "dense"
     form_factors: FormFactorSettings = field(default_factory=FormFactorSettings)
-    solver: str = "lu"
+    solver: str | None = None
     tolerance: float = 1e-6
     reciprocity: bool = False
     light_samples: int = 2
+    gather_rays: int = 0
+    memory_budget: int | None = None
 
 
 @dataclass
@@ -99,6 +107,7 @@ class Bake:
     corner_radiance, corner_irradiance : (c, 3) the same at the scene's corners, front side
     seconds : per stage; rays : all rays cast
     cache_status : "hit", "miss" or "off" for the form-factor cache
+    method : the light-transport method that ran ("dense" or "sparse")
     warnings : one-line messages for the user (a discarded cache file, say)
     """
 
@@ -119,6 +128,7 @@ class Bake:
     rays: int
     cache_status: str = "off"
     warnings: list = field(default_factory=list)
+    method: str = "dense"
 
     @property
     def form_factors(self) -> np.ndarray:
@@ -178,58 +188,128 @@ def cached_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
     return matrix, escape, rays, "miss"
 
 
-def _check_memory(patch_count: int) -> None:
-    """Refuse a dense F that cannot fit, before spending hours on it.
-
-    F is float32 and the solvers work on a float64 copy: 12 bytes per entry.
-    """
-    needed = 12 * patch_count ** 2
+def cached_sparse_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
+                               cache: FormFactorCache | None, run: JobRunner = run_here,
+                               progress: Progress | None = None, warnings: list | None = None):
+    """Sparse F (in blocks, kept where computed), escape, rays and the cache status, as
+    :func:`cached_form_factors` gives the dense one."""
+    warnings = [] if warnings is None else warnings
+    n = len(geometry.patches)
+    boundaries = formfactors.row_blocks(n, settings)
+    key = cache_key(geometry.patches, settings, "sparse") if cache is not None else None
+    if cache is not None:
+        found = cache.load(key, n, boundaries)
+        if found.warning:
+            warnings.append(found.warning)
+        if found.status == "hit":
+            return BlockMatrix(run_here, found.matrix, n), found.escape, 0, "hit"
+    jobs = [(geometry, lo, hi, settings) for lo, hi in boundaries]
+    tick = None if progress is None else (lambda done: progress("form_factors", done, len(jobs)))
+    matrix = BlockMatrix(run, run.keep(sparse.compute_block, jobs, tick), n)
+    escape, rays = matrix.summaries()
+    if cache is None:
+        return matrix, escape, rays, "off"
     try:
-        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return
-    if needed > 0.6 * available:
-        raise SceneError(f"{patch_count} patches need {needed / 2**30:.1f} GiB for the form-factor matrix, "
-                         f"more than this machine's {available / 2**30:.1f} GiB allows: raise --patch-size, "
-                         "use --quality draft, or reduce subdivision levels")
+        cache.store_sparse(key, matrix.blocks(), escape)
+    except CacheError as error:
+        warnings.append(str(error))
+    return matrix, escape, rays, "miss"
 
 
 def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner = run_here,
-         progress: Progress | None = None, cache: FormFactorCache | None = None) -> Bake:
-    """Bake diffuse global illumination for a scene given as arrays."""
+         progress: Progress | None = None, cache: FormFactorCache | None = None,
+         announce: Callable[[str], None] | None = None) -> Bake:
+    """Bake diffuse global illumination for a scene given as arrays.
+
+    ``announce`` receives one line saying which method runs and the memory it needs,
+    before any work; a bake over the memory budget raises SceneError instead.
+    """
     seconds = {}
     warnings: list[str] = []
     clock = time.perf_counter()
     checked = check(scene)
     patches = subdivide(checked, settings.patch_size)
-    _check_memory(len(patches))
+    plan = methods.plan(settings.method, len(patches), settings.form_factors, settings.memory_budget)
+    if announce is not None:
+        announce(plan.describe())
+    settings = _resolved(settings, plan.method)
     geometry = PatchGeometry(patches)
+    faces = lighting.face_emitters(checked)
+    exact_faces = faces if faces is not None else AreaEmitters.none()
+    # Emissive faces are integrated exactly for display always, and for the patches too by
+    # the sparse method, whose sampled rows would otherwise find a small lamp by chance.
+    faces_direct = plan.method == "sparse"
     seconds["patches"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    matrix, escape, rays, cache_status = cached_form_factors(geometry, settings.form_factors, cache, run,
-                                                             progress, warnings)
-    if settings.reciprocity:  # needs F and its transpose together: done here, for small scenes
-        F = formfactors.enforce_reciprocity(matrix.dense(), patches.areas)
-        matrix.release()
-        matrix = BlockMatrix(run_here, [formfactors.FormFactorBlock(lo, hi, F[lo:hi], escape[lo:hi], 0)
-                                        for lo, hi in formfactors.row_blocks(len(patches), settings.form_factors)],
-                             len(patches))
+    if plan.method == "sparse":
+        matrix, escape, rays, cache_status = cached_sparse_form_factors(geometry, settings.form_factors,
+                                                                        cache, run, progress, warnings)
+    else:
+        matrix, escape, rays, cache_status = cached_form_factors(geometry, settings.form_factors, cache, run,
+                                                                 progress, warnings)
+        if settings.reciprocity:  # needs F and its transpose together: done here, for small scenes
+            F = formfactors.enforce_reciprocity(matrix.dense(), patches.areas)
+            matrix.release()
+            matrix = BlockMatrix(run_here, [formfactors.FormFactorBlock(lo, hi, F[lo:hi], escape[lo:hi], 0)
+                                            for lo, hi in formfactors.row_blocks(len(patches),
+                                                                                 settings.form_factors)],
+                                 len(patches))
     seconds["form_factors"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
     before = geometry.tracer.rays_cast
-    direct = lighting.direct_irradiance(geometry, scene.lamps, scene.area_emitters, scene.sky,
-                                        escape, 0, len(patches), settings.light_samples,
-                                        settings.form_factors.seed)
+    patch_lights = lighting.DirectLights(scene.lamps, scene.area_emitters,
+                                         exact_faces if faces_direct else AreaEmitters.none(), scene.sky)
+    direct = _direct(geometry, patch_lights, escape, settings, run)
     rays += geometry.tracer.rays_cast - before
-    emitted = np.pi * patches.emission + patches.rho * direct
+    own = np.pi * patches.emission  # what emitters give by themselves
+    transported = faces_direct and faces is not None
+    reflected = patches.rho * direct
+    emitted = reflected if transported else own + reflected
     solution = solve_blocks(settings.solver, matrix, patches.rho, emitted, patches.areas, settings.tolerance)
+    if transported:  # solved for the reflected light only; emitters add their own
+        solution = replace(solution, radiosity=solution.radiosity + own)
+    emitted = own + reflected
     seconds["solve"] = time.perf_counter() - clock
 
-    irradiance = direct + matrix.product(solution.radiosity)
-    node_radiance = shading.node_values(patches, shading.radiance(solution.radiosity))
-    node_irradiance = shading.node_values(patches, irradiance / np.pi)
+    # What reaches others through the form factors: all of B, less the emission of faces
+    # that are integrated exactly as lights.
+    exact_own = own if faces is not None else 0.0
+    irradiance = direct + matrix.product(solution.radiosity - (own if transported else 0.0))
+    clock = time.perf_counter()
+    if settings.gather_rays > 0:
+        display_lights = lighting.DirectLights(scene.lamps, scene.area_emitters, exact_faces, scene.sky)
+        node_irradiance = gather.gather(geometry, display_lights, solution.radiosity - exact_own,
+                                        settings.gather_rays, settings.form_factors.seed, run, progress) / np.pi
+        node_radiance = (shading.node_values(patches, patches.rho) * node_irradiance
+                         + shading.node_values(patches, patches.emission))
+    else:
+        node_radiance = shading.node_values(patches, shading.radiance(solution.radiosity))
+        node_irradiance = shading.node_values(patches, irradiance / np.pi)
+    seconds["gather"] = time.perf_counter() - clock
     return Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
                 node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
-                shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings)
+                shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings,
+                plan.method)
+
+
+def _resolved(settings: BakeSettings, method: str) -> BakeSettings:
+    """Settings with the method's own defaults filled in; a solver it cannot use is refused."""
+    if method == "dense":
+        return replace(settings, method=method, solver=settings.solver or "lu")
+    if settings.solver not in (None, "jacobi"):
+        raise SceneError(f"the sparse method solves by Jacobi sweeps next to its rows, not by "
+                         f"{settings.solver!r}: leave the solver out, or choose the dense method")
+    return replace(settings, method=method, solver="jacobi",
+                   form_factors=replace(settings.form_factors, method="hemisphere"))
+
+
+def _direct(geometry: PatchGeometry, lights, escape: np.ndarray, settings: BakeSettings,
+            run: JobRunner) -> np.ndarray:
+    """Direct irradiance of every patch (n, 3), as row-block jobs of the form-factor stage's size."""
+    n = len(geometry.patches)
+    jobs = [(geometry, lights, escape[lo:hi], lo, hi, settings.light_samples, settings.form_factors.seed)
+            for lo, hi in formfactors.row_blocks(n, settings.form_factors)]
+    parts = run(lighting.direct_irradiance, jobs)
+    return np.concatenate(parts) if parts else np.zeros((0, 3))

@@ -7,11 +7,17 @@ them; moving geometry changes the key and recomputes.
 File format, one file per key, ``<key>.goralff`` (key: 64 hex digits of sha256):
 
 - 8 bytes: magic ``b"GORALFF\\0"``
-- 4 bytes: header length H, uint32 little-endian
-- H bytes: UTF-8 JSON, space-padded so the payload starts at a multiple of 64 bytes,
-  ``{"dtype": "<f4", "format": FORMAT_VERSION, "key": key, "patches": n,
-  "payload_bytes": 4·n·(n + 1), "sha256": payload digest, "shapes": [[n, n], [n]]}``
-- payload: F, (n, n) float32 little-endian, row-major, then escape, (n,) float32
+- 4 bytes: header length H, uint32 little-endian (the header fills the first HEADER_BYTES)
+- H bytes: UTF-8 JSON, space-padded, ``{"format": FORMAT_VERSION, "key": key, "kind": …,
+  "patches": n, "entries": e, "payload_bytes": …, "sha256": payload digest}``
+- payload of a "dense" entry: F, (n, n) float32 little-endian, row-major, then escape,
+  (n,) float32
+- payload of a "sparse" entry (rows in compressed form, ``sparse.SparseBlock``): for each
+  row block in order its columns (e_b,) int32 then its values (e_b,) float32, then the row
+  pointers of all rows, (n + 1,) int64, then escape, (n,) float32
+
+The header is written last, over a placeholder of the same size, so F is streamed to the
+file block by block and never held whole.
 
 A file is written to a temporary name in the same folder (``<key>.<random>.goralff.tmp``),
 fsynced, then renamed over the entry with `os.replace`, so readers see either no entry
@@ -40,7 +46,7 @@ from .errors import CacheError
 from .formfactors import REVISION, FormFactorSettings, rows_per_block
 from .patches import Patches
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MAGIC = b"GORALFF\0"
 DEFAULT_LIMIT = 8 << 30  # 8 GiB: about twenty n = 10,000 scenes (400 MB each)
 DTYPE = np.dtype("<f4")
@@ -48,8 +54,10 @@ SUFFIX = ".goralff"
 _ENTRY = re.compile(r"[0-9a-f]{64}\.goralff")
 _TEMP = re.compile(r"[0-9a-f]{64}\.[a-z0-9_]+\.goralff\.tmp")
 _KEY = re.compile(r"[0-9a-f]{64}")
-_ALIGN = 64
+HEADER_BYTES = 512  # magic, length and JSON; payloads start 64-byte aligned
 _MAX_HEADER = 4096  # far above any real header; bounds what garbage can make us read
+INDEX = np.dtype("<i4")
+POINTER = np.dtype("<i8")
 _CHUNK = 16 << 20  # hash and copy in 16 MiB pieces: fast, and no second 400 MB buffer
 # A temporary file untouched this long belongs to a crashed writer, not a running one.
 STALE_TEMP_SECONDS = 60.0
@@ -63,7 +71,7 @@ class CacheLookup:
 
     Attributes
     ----------
-    matrix : (n, n) float32 or None, F on a hit
+    matrix : on a hit, F: (n, n) float32 (dense), or a list of ``SparseBlock`` (sparse)
     escape : (n,) float32 or None, share of each patch's hemisphere open to sky, on a hit
     status : "hit", "miss" or "corrupt"
     warning : one line for the user (a discarded file, an unreadable cache), or None
@@ -79,14 +87,16 @@ class _Corrupt(Exception):
     """An entry that is not a complete, current Goral form-factor file; says why."""
 
 
-def cache_key(patches: Patches, settings: FormFactorSettings) -> str:
-    """sha256 hex digest of the patch arrays that determine F, the settings and the format."""
+def cache_key(patches: Patches, settings: FormFactorSettings, kind: str = "dense") -> str:
+    """sha256 hex digest of the patch arrays that determine F, the settings, the kind of
+    matrix ("dense" or "sparse") and the format."""
     count = len(patches.corners)
     for name in KEY_ARRAYS:
         expected = (count, 4, 3) if name == "corners" else (count,)
         if np.shape(getattr(patches, name)) != expected:
             raise ValueError(f"patch {name} must be {expected}, got {np.shape(getattr(patches, name))}")
-    digest = hashlib.sha256(f"goral form factors, format {FORMAT_VERSION}, revision {REVISION}\n".encode())
+    digest = hashlib.sha256(f"goral form factors, format {FORMAT_VERSION}, revision {REVISION}, "
+                            f"{kind}\n".encode())
     for name in KEY_ARRAYS:
         array = np.asarray(getattr(patches, name))
         # Little-endian bytes with dtype and shape, so equal arrays give one key anywhere.
@@ -142,18 +152,21 @@ class FormFactorCache:
             raise ValueError(f"cache key must be 64 lowercase hex digits, got {key!r}")
         return self.folder / (key + SUFFIX)
 
-    def load(self, key: str, patch_count: int) -> CacheLookup:
+    def load(self, key: str, patch_count: int, boundaries: list[tuple[int, int]] | None = None) -> CacheLookup:
         """F and escape for key if a valid entry for patch_count patches exists.
 
-        A corrupt entry (truncated, bad magic, other format version, wrong patch count,
-        checksum mismatch) is removed so the next store can replace it.
+        Dense unless ``boundaries`` (the row blocks, in order) ask for a sparse entry,
+        which comes back as one ``SparseBlock`` per boundary. A corrupt entry (truncated,
+        bad magic, other format version or kind, wrong patch count, checksum mismatch) is
+        removed so the next store can replace it.
         """
         path = self.path(key)
+        kind = "dense" if boundaries is None else "sparse"
         try:
             with open(path, "rb", buffering=0) as file:
                 opened = os.fstat(file.fileno())
                 try:
-                    matrix, escape = _read(file, key, patch_count, keep=True)
+                    header, payload = _read(file, key, patch_count, kind, keep=True)
                     problem = None
                 except _Corrupt as error:
                     problem = str(error)
@@ -162,6 +175,12 @@ class FormFactorCache:
         except OSError as error:
             return CacheLookup(None, None, "miss", f"could not read form-factor cache file {path}: "
                                f"{error.strerror or error}; the form factors will be recomputed")
+        if problem is None:
+            try:
+                matrix, escape = (_dense(payload, patch_count) if boundaries is None
+                                  else _sparse(payload, patch_count, header["entries"], boundaries))
+            except _Corrupt as error:
+                problem = str(error)
         if problem is not None:  # removed only now it is closed: Windows cannot unlink an open file
             return self._discard(path, opened, problem)
         with suppress(OSError):
@@ -169,7 +188,7 @@ class FormFactorCache:
         return CacheLookup(matrix, escape, "hit")
 
     def store(self, key: str, matrix, escape: np.ndarray) -> Path:
-        """Write F (n, n) and escape (n,) as float32 under key, atomically; return the path.
+        """Write dense F (n, n) and escape (n,) as float32 under key, atomically; return the path.
 
         ``matrix`` is an (n, n) array, or an iterable of row blocks (r, n) in order,
         which is streamed to the file without ever holding all of F.
@@ -184,7 +203,6 @@ class FormFactorCache:
         CacheError
             If the folder cannot be written (read-only, disk full); no temporary file is left.
         """
-        path = self.path(key)
         escape = np.ascontiguousarray(escape, DTYPE)
         n = escape.shape[0] if escape.ndim == 1 else -1
         if isinstance(matrix, np.ndarray):
@@ -192,7 +210,17 @@ class FormFactorCache:
                 raise ValueError(f"form factors must be (n, n) and escape (n,), "
                                  f"got {matrix.shape} and {escape.shape}")
             matrix = [matrix]
-        if self._valid(path, key, n):
+        return self._store(key, "dense", n, lambda file: _write_dense(file, key, matrix, escape))
+
+    def store_sparse(self, key: str, blocks, escape: np.ndarray) -> Path:
+        """Write sparse F, given as ``SparseBlock`` s in row order (streamed), and escape (n,)
+        under key, atomically, as :meth:`store` does."""
+        escape = np.ascontiguousarray(escape, DTYPE)
+        return self._store(key, "sparse", len(escape), lambda file: _write_sparse(file, key, blocks, escape))
+
+    def _store(self, key: str, kind: str, n: int, write) -> Path:
+        path = self.path(key)
+        if self._valid(path, key, n, kind):
             with suppress(OSError):
                 os.utime(path)
             return path
@@ -201,7 +229,7 @@ class FormFactorCache:
             self.folder.mkdir(parents=True, exist_ok=True)
             descriptor, temp = tempfile.mkstemp(prefix=key + ".", suffix=SUFFIX + ".tmp", dir=self.folder)
             with os.fdopen(descriptor, "wb") as file:
-                _write(file, key, matrix, escape)
+                write(file)
                 file.flush()
                 os.fsync(file.fileno())
             try:
@@ -209,7 +237,7 @@ class FormFactorCache:
             except OSError:
                 # Windows refuses to replace a file another process has open; if that
                 # file is already a valid entry, the store has nothing left to do.
-                if not self._valid(path, key, n):
+                if not self._valid(path, key, n, kind):
                     raise
                 os.unlink(temp)
             temp = None
@@ -246,10 +274,10 @@ class FormFactorCache:
         self._remove_stale_temps()
         return removed
 
-    def _valid(self, path: Path, key: str, patch_count: int) -> bool:
+    def _valid(self, path: Path, key: str, patch_count: int, kind: str = "dense") -> bool:
         try:
             with open(path, "rb", buffering=0) as file:
-                _read(file, key, patch_count, keep=False)
+                _read(file, key, patch_count, kind, keep=False)
             return True
         except (OSError, _Corrupt):
             return False
@@ -305,46 +333,84 @@ class FormFactorCache:
                     os.unlink(temp)
 
 
-def _header(key: str, n: int, checksum: str) -> bytes:
-    fields = {"format": FORMAT_VERSION, "key": key, "patches": n, "dtype": DTYPE.str,
-              "shapes": [[n, n], [n]], "payload_bytes": DTYPE.itemsize * n * (n + 1), "sha256": checksum}
+def _header(key: str, kind: str, n: int, entries: int, payload: int, checksum: str) -> bytes:
+    fields = {"format": FORMAT_VERSION, "key": key, "kind": kind, "patches": n, "entries": entries,
+              "payload_bytes": payload, "sha256": checksum}
     text = json.dumps(fields, sort_keys=True).encode()
-    padded = -(-(len(MAGIC) + 4 + len(text)) // _ALIGN) * _ALIGN - len(MAGIC) - 4
-    return MAGIC + padded.to_bytes(4, "little") + text.ljust(padded)
+    room = HEADER_BYTES - len(MAGIC) - 4
+    if len(text) > room:
+        raise ValueError(f"cache header of {len(text)} bytes does not fit in {room}")
+    return MAGIC + room.to_bytes(4, "little") + text.ljust(room)
 
 
-def _write(file, key: str, row_blocks, escape: np.ndarray) -> None:
-    """Header, then F's rows block by block, then escape; the header's checksum is filled
-    in last (its length does not depend on the digest), so F is streamed, never held."""
+class _Payload:
+    """Writes the payload after a placeholder header, hashing it as it goes."""
+
+    def __init__(self, file):
+        self.file = file
+        self.digest = hashlib.sha256()
+        self.bytes = 0
+        file.write(b"\0" * HEADER_BYTES)
+
+    def write(self, array: np.ndarray) -> None:
+        part = memoryview(np.ascontiguousarray(array).reshape(-1)).cast("B")
+        for lo in range(0, len(part), _CHUNK):
+            self.digest.update(part[lo:lo + _CHUNK])
+            self.file.write(part[lo:lo + _CHUNK])
+        self.bytes += len(part)
+
+    def finish(self, key: str, kind: str, n: int, entries: int) -> None:
+        self.file.seek(0)
+        self.file.write(_header(key, kind, n, entries, self.bytes, self.digest.hexdigest()))
+
+
+def _write_dense(file, key: str, row_blocks, escape: np.ndarray) -> None:
     n = len(escape)
-    placeholder = _header(key, n, "0" * 64)
-    file.write(placeholder)
-    digest = hashlib.sha256()
+    payload = _Payload(file)
     rows = 0
     for block in row_blocks:
         block = np.ascontiguousarray(block, DTYPE)
         if block.ndim != 2 or block.shape[1] != n:
             raise ValueError(f"form-factor rows must be (r, {n}), got {block.shape}")
         rows += len(block)
-        _write_part(file, digest, memoryview(block.reshape(-1)).cast("B"))
+        payload.write(block)
     if rows != n:
         raise ValueError(f"form factors must have {n} rows, got {rows}")
-    _write_part(file, digest, memoryview(escape).cast("B"))
-    file.seek(0)
-    file.write(_header(key, n, digest.hexdigest()))
+    payload.write(escape)
+    payload.finish(key, "dense", n, n * n)
 
 
-def _write_part(file, digest, part: memoryview) -> None:
-    for lo in range(0, len(part), _CHUNK):
-        digest.update(part[lo:lo + _CHUNK])
-        file.write(part[lo:lo + _CHUNK])
+def _write_sparse(file, key: str, blocks, escape: np.ndarray) -> None:
+    n = len(escape)
+    payload = _Payload(file)
+    pointers = [np.zeros(1, POINTER)]
+    rows = 0
+    for block in blocks:
+        if block.start != rows or block.size != n:
+            raise ValueError(f"sparse blocks must cover rows 0..{n} in order, got {block.start}:{block.stop}")
+        payload.write(np.asarray(block.indices, INDEX))
+        payload.write(np.asarray(block.values, DTYPE))
+        pointers.append(pointers[-1][-1] + np.asarray(block.indptr[1:], POINTER))
+        rows = block.stop
+    if rows != n:
+        raise ValueError(f"sparse form factors must have {n} rows, got {rows}")
+    indptr = np.concatenate(pointers)
+    payload.write(indptr)
+    payload.write(escape)
+    payload.finish(key, "sparse", n, int(indptr[-1]))
 
 
-def _read(file, key: str, patch_count: int, keep: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _payload_bytes(kind: str, n: int, entries: int) -> int:
+    if kind == "dense":
+        return DTYPE.itemsize * n * (n + 1)
+    return (INDEX.itemsize + DTYPE.itemsize) * entries + POINTER.itemsize * (n + 1) + DTYPE.itemsize * n
+
+
+def _read(file, key: str, patch_count: int, kind: str, keep: bool) -> tuple[dict, np.ndarray | None]:
     """Check and read an entry from an unbuffered file; raise _Corrupt saying what is wrong.
 
-    With keep, the payload is read straight into one (n² + n,) float32 array that F and
-    escape are views of; without, it is only checksummed, through a small buffer.
+    Returns the header and, with keep, the payload as one uint8 array (read straight into
+    it); without, the payload is only checksummed, through a small buffer.
     """
     start = file.read(len(MAGIC) + 4)
     if len(start) < len(MAGIC) + 4 or start[:len(MAGIC)] != MAGIC:
@@ -354,24 +420,25 @@ def _read(file, key: str, patch_count: int, keep: bool) -> tuple[np.ndarray | No
         raise _Corrupt(f"header length {length} is implausible")
     try:
         header = json.loads(_read_exact(file, bytearray(length)).decode())
-        version, n, checksum = header["format"], header["patches"], header["sha256"]
+        version, n, checksum, entries = header["format"], header["patches"], header["sha256"], header["entries"]
     except (ValueError, KeyError, TypeError):
         raise _Corrupt("unreadable header") from None
-    if not isinstance(n, int) or not isinstance(checksum, str):
+    if not isinstance(n, int) or not isinstance(checksum, str) or not isinstance(entries, int) or entries < 0:
         raise _Corrupt("unreadable header")
     if version != FORMAT_VERSION:
         raise _Corrupt(f"format version {version}, expected {FORMAT_VERSION}")
     if n != patch_count:
         raise _Corrupt(f"{n} patches, expected {patch_count}")
-    payload = DTYPE.itemsize * n * (n + 1)
-    if (header.get("key") != key or header.get("dtype") != DTYPE.str
-            or header.get("shapes") != [[n, n], [n]] or header.get("payload_bytes") != payload):
+    if header.get("kind") != kind:
+        raise _Corrupt(f"a {header.get('kind')} matrix, expected a {kind} one")
+    payload = _payload_bytes(kind, n, entries)
+    if header.get("key") != key or header.get("payload_bytes") != payload:
         raise _Corrupt("header does not match the entry")
     size = os.fstat(file.fileno()).st_size
     if size != len(start) + length + payload:
         raise _Corrupt(f"{size} bytes, expected {len(start) + length + payload}")
-    values = np.empty(n * (n + 1), DTYPE) if keep else None
-    target = memoryview(values).cast("B") if keep else memoryview(bytearray(min(payload, _CHUNK)))
+    values = np.empty(payload, np.uint8) if keep else None
+    target = memoryview(values) if keep else memoryview(bytearray(min(payload, _CHUNK)))
     digest = hashlib.sha256()
     for lo in range(0, payload, _CHUNK):
         piece = min(_CHUNK, payload - lo)
@@ -379,9 +446,36 @@ def _read(file, key: str, patch_count: int, keep: bool) -> tuple[np.ndarray | No
         digest.update(_read_exact(file, chunk))
     if digest.hexdigest() != checksum:
         raise _Corrupt("checksum mismatch")
-    if not keep:
-        return None, None
+    return header, values
+
+
+def _dense(payload: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    values = payload.view(DTYPE)
     return values[:n * n].reshape(n, n), values[n * n:]
+
+
+def _sparse(payload: np.ndarray, n: int, entries: int, boundaries: list[tuple[int, int]]):
+    """The entry's rows as one SparseBlock per boundary, and escape (views of the payload)."""
+    from .sparse import SparseBlock
+
+    tail = POINTER.itemsize * (n + 1) + DTYPE.itemsize * n
+    indptr = payload[len(payload) - tail:len(payload) - DTYPE.itemsize * n].view(POINTER)
+    escape = payload[len(payload) - DTYPE.itemsize * n:].view(DTYPE)
+    if indptr[0] != 0 or indptr[-1] != entries or np.any(np.diff(indptr) < 0):
+        raise _Corrupt("row pointers do not match the entries")
+    if not boundaries or boundaries[0][0] != 0 or boundaries[-1][1] != n:
+        raise ValueError(f"row blocks must cover rows 0..{n}")
+    blocks, offset = [], 0
+    for lo, hi in boundaries:
+        count = int(indptr[hi] - indptr[lo])
+        indices = payload[offset:offset + INDEX.itemsize * count].view(INDEX)
+        offset += INDEX.itemsize * count
+        values = payload[offset:offset + DTYPE.itemsize * count].view(DTYPE)
+        offset += DTYPE.itemsize * count
+        if count and (indices.min() < 0 or indices.max() >= n):
+            raise _Corrupt("a column index is out of range")
+        blocks.append(SparseBlock(lo, hi, n, indptr[lo:hi + 1] - indptr[lo], indices, values, escape[lo:hi], 0))
+    return blocks, escape
 
 
 def _read_exact(file, buffer):

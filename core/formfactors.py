@@ -21,9 +21,12 @@ RAY_CHUNK = 1 << 14
 # jobs for a fast worker to take more of them than a slow one.
 JOB_EVALUATIONS = 1 << 17  # analytic: point-to-polygon evaluations (rows × patches × samples²)
 JOB_RAYS = 1 << 18         # hemisphere: rays (rows × rays per patch)
+# Rows of F turned to float64 at once for a product: a few at a time stay in cache
+# (twice as fast at n = 10,000 as converting a whole block, bench/farm_probes.py).
+PRODUCT_ROWS = 8
 # Raised whenever the same settings start to give other numbers (chunk sizes order the
 # random draws), so that cached form factors of an older engine are not taken for ours.
-REVISION = 2
+REVISION = 3
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,17 @@ class FormFactorBlock:
     matrix: np.ndarray
     escape: np.ndarray
     rays: int
+
+    @property
+    def nbytes(self) -> int:
+        return self.matrix.nbytes + self.escape.nbytes
+
+    def product(self, vectors: np.ndarray) -> np.ndarray:
+        """Rows of F·X for X (n, k), (r, k) float64."""
+        out = np.empty((len(self.matrix), vectors.shape[1]))
+        for lo in range(0, len(self.matrix), PRODUCT_ROWS):
+            out[lo:lo + PRODUCT_ROWS] = self.matrix[lo:lo + PRODUCT_ROWS].astype(np.float64) @ vectors
+        return out
 
 
 def rows_per_block(patch_count: int, settings: FormFactorSettings) -> int:
@@ -204,7 +218,12 @@ def _analytic(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorSet
             row = np.broadcast_to(rows[:, None, None], shape).reshape(-1)[seen]
             blocked = tracer.occluded(pts[seen] + geometry.lift(row)[:, None] * nrm[seen],
                                       targets + geometry.lift(col[seen])[:, None] * patches.normals[col[seen]])
-            value[seen[blocked]] = 0.0
+            # A target behind the receiver's plane lies on the part of the patch the clip
+            # already left out, and its ray always crosses whatever the receiver stands on
+            # (a box's side, the floor under it): it says nothing of the part in front.
+            # Counted, it lost 1.5–5 % of the light of every box side on a floor.
+            behind = np.einsum("kd,kd->k", targets - pts[seen], nrm[seen]) <= 0
+            value[seen[blocked & ~behind]] = 0.0
         matrix[:, cols] = value.reshape(shape).mean(axis=2)
     matrix[np.arange(r), rows] = 0.0  # a flat patch does not see itself
     escape = _sky_fraction(geometry, rows, settings, rng)
@@ -222,20 +241,20 @@ def _sky_fraction(geometry, rows, settings, rng) -> np.ndarray:
     """Fraction of cosine-weighted rays from each row patch that hit nothing."""
     per_axis = max(1, int(round(np.sqrt(settings.sky_rays))))
     count = per_axis * per_axis
-    origins, directions = _hemisphere_rays(geometry, rows, per_axis, rng)
+    origins, directions = hemisphere_rays(geometry, rows, per_axis, rng)
     blocked = geometry.tracer.occluded_towards(origins, directions)
     return 1.0 - blocked.reshape(len(rows), count).mean(axis=1)
 
 
-def _hemisphere_rays(geometry, rows, per_axis, rng):
+def hemisphere_rays(geometry, rows, per_axis, rng):
+    """per_axis² cosine-weighted rays from stratified points of each patch in rows, lifted
+    off it: origins and unit directions, (r·per_axis², 3) each."""
     patches = geometry.patches
-    count = per_axis * per_axis
-    where = shuffled_strata(len(rows), per_axis, rng).reshape(-1, 2)
-    towards = shuffled_strata(len(rows), per_axis, rng).reshape(-1, 2)
-    patch = np.repeat(rows, count)
-    normals = patches.normals[patch]
-    origins = patches.sample_points(patch, where) + geometry.lift(patch)[:, None] * normals
-    return origins, cosine_directions(normals, towards)
+    where = shuffled_strata(len(rows), per_axis, rng)
+    towards = shuffled_strata(len(rows), per_axis, rng)
+    normals = patches.normals[rows][:, None]                  # (r, 1, 3)
+    origins = patches.points_on(rows, where) + geometry.lift(rows)[:, None, None] * normals
+    return origins.reshape(-1, 3), cosine_directions(normals, towards).reshape(-1, 3)
 
 
 def _hemisphere(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorSettings,
@@ -249,7 +268,7 @@ def _hemisphere(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorS
     chunk_rows = max(1, RAY_CHUNK // count)
     for lo in range(0, r, chunk_rows):
         part = rows[lo:lo + chunk_rows]
-        origins, directions = _hemisphere_rays(geometry, part, per_axis, rng)
+        origins, directions = hemisphere_rays(geometry, part, per_axis, rng)
         hits = geometry.tracer.intersect(origins, directions)
         landed = geometry.hit_patches(directions, hits)
         local = np.repeat(np.arange(len(part)), count)

@@ -46,15 +46,16 @@ class PatchGeometry:
                     self._tracer = Tracer(self.triangles)
         return self._tracer
 
-    def hit_patches(self, directions: np.ndarray, hits: Hits) -> np.ndarray:
-        """The patch each ray lands on, (k,) int64.
+    def hit_patches(self, directions: np.ndarray, hits: Hits | np.ndarray) -> np.ndarray:
+        """The patch each ray lands on, (k,) int64, from its hits or just the triangles hit.
 
         A ray arriving against a front patch's normal lands on it; one arriving from
         behind lands on the back twin, or on nothing (-1) for a one-sided face, where
         the light is absorbed. Rays that escaped give -1 too.
         """
-        hit = hits.triangle >= 0
-        front = np.where(hit, self.triangle_patch[np.maximum(hits.triangle, 0)], -1)
+        triangle = hits.triangle if isinstance(hits, Hits) else hits
+        hit = triangle >= 0
+        front = np.where(hit, self.triangle_patch[np.maximum(triangle, 0)], -1)
         facing = np.einsum("kd,kd->k", directions, self.patches.normals[np.maximum(front, 0)]) < 0
         return np.where(hit, np.where(facing, front, self.patches.twin[np.maximum(front, 0)]), -1)
 

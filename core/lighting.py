@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from dataclasses import dataclass
+
 from .formfactors import point_to_polygons
 from .geometry import PatchGeometry
+from .polygons import triangulate
 from .sampling import job_rng, shuffled_strata
-from .scene import AreaEmitters, Lamps
+from .scene import AreaEmitters, CheckedScene, Lamps
 
 
 def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
@@ -76,11 +79,14 @@ def spot_falloff(cos_axis: np.ndarray, size: float, blend: float) -> np.ndarray:
 
 def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndarray,
                     rng: np.random.Generator, geometry: PatchGeometry | None = None,
-                    shadow_rays: int = 4, lift: np.ndarray | None = None) -> np.ndarray:
+                    shadow_rays: int = 4, lift: np.ndarray | None = None,
+                    target_lift: float = 0.0) -> np.ndarray:
     """Irradiance π·L·F(point → emitter) from one-sided area emitters, times visibility.
 
     Visibility is the share of ``shadow_rays`` rays to stratified points of the
-    emitter that arrive unblocked, each weighted by its point's share of F.
+    emitter that arrive unblocked, each weighted by its point's share of F. Emitters
+    that are geometry themselves (emissive faces) pass ``target_lift``: shadow rays end
+    that far in front of them, so they do not stop on the emitter's own triangles.
     """
     total = np.zeros((len(points), 3))
     k = len(points)
@@ -97,7 +103,7 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
         seen = np.flatnonzero(value > 0)
         if geometry is not None and len(seen):
             uv = shuffled_strata(len(seen), per_axis, rng).reshape(-1, 2)
-            targets = _points_on_polygon(polygon, uv)
+            targets = _points_on_polygon(polygon, uv) + target_lift * normal
             origins = _lifted(points, normals, geometry, lift)[seen]
             sources = np.repeat(origins, per_axis * per_axis, axis=0)
             blocked = geometry.tracer.occluded(sources, targets).reshape(len(seen), -1)
@@ -171,23 +177,70 @@ def _points_on_polygon(polygon: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return (1 - root) * a + root * (1 - t) * b[fan] + root * t * c[fan]
 
 
-def direct_irradiance(geometry: PatchGeometry, lamps: Lamps, emitters: AreaEmitters,
-                      sky: np.ndarray, escape: np.ndarray, start: int, stop: int,
-                      per_axis: int = 2, seed: int = 0) -> np.ndarray:
-    """Irradiance H of patches ``start:stop`` from everything that is not a patch, (r, 3).
+# Emissive faces lit by the contour integral and shadow rays, up to this many triangles;
+# a scene with more (an emissive mesh) carries their light through the form factors.
+EXACT_EMITTER_TRIANGLES = 64
 
-    Lamps and area emitters are averaged over midpoints of per_axis² strata of each
-    patch; the sky adds π·L_sky times the share of the patch's hemisphere that escapes.
+
+def face_emitters(checked: CheckedScene) -> AreaEmitters | None:
+    """The scene's emissive faces as one-sided triangle emitters (both sides of a two-sided
+    face, as Cycles' emission is two-sided), or None when there are too many to integrate."""
+    scene = checked.scene
+    emissive = checked.usable & (scene.emission.max(axis=1) > 0)
+    if not emissive.any():
+        return AreaEmitters.none()
+    normals = np.where(emissive[:, None], checked.normals, 0.0)
+    corners, face = triangulate(scene.vertices, scene.face_starts, scene.corner_vertices, normals)
+    triangles = scene.vertices[scene.corner_vertices[corners]]
+    back = scene.two_sided[face]
+    triangles = np.concatenate([triangles, triangles[back][:, ::-1]])
+    face = np.concatenate([face, face[back]])
+    if len(triangles) > EXACT_EMITTER_TRIANGLES:
+        return None
+    return AreaEmitters(triangles, scene.emission[face], np.full(len(face), np.pi))
+
+
+@dataclass(frozen=True)
+class DirectLights:
+    """Everything that lights a point directly: lamps, area lights, emissive faces, sky.
+
+    Attributes
+    ----------
+    lamps, area : the scene's lamps and area lights
+    faces : emissive faces integrated exactly (empty when they are left to the form factors)
+    sky : (3,) float64, sky radiance
+    """
+
+    lamps: Lamps
+    area: AreaEmitters
+    faces: AreaEmitters
+    sky: np.ndarray
+
+    def irradiance(self, geometry: PatchGeometry, points: np.ndarray, normals: np.ndarray,
+                   lift: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Irradiance from lamps, area lights and emissive faces at points, (k, 3); no sky."""
+        total = np.zeros((len(points), 3))
+        if len(self.lamps):
+            total += lamp_irradiance(self.lamps, points, normals, geometry, lift)
+        if len(self.area):
+            total += area_irradiance(self.area, points, normals, rng, geometry, lift=lift)
+        if len(self.faces):
+            total += area_irradiance(self.faces, points, normals, rng, geometry, lift=lift,
+                                     target_lift=geometry.tracer.epsilon)
+        return total
+
+
+def direct_irradiance(geometry: PatchGeometry, lights: DirectLights, escape: np.ndarray,
+                      start: int, stop: int, per_axis: int = 2, seed: int = 0) -> np.ndarray:
+    """Job: irradiance H of patches ``start:stop`` from everything but other patches' light, (r, 3).
+
+    Lights are averaged over midpoints of per_axis² strata of each patch; the sky adds
+    π·L_sky times the share of the patch's hemisphere that escapes (``escape`` (r,)).
     """
     rows = np.arange(start, stop)
     points = geometry.patches.stratum_points(rows, per_axis)
     r, s, _ = points.shape
     normals = np.repeat(geometry.patches.normals[rows], s, axis=0)
-    flat = points.reshape(-1, 3)
-    total = np.zeros((r * s, 3))
-    lift = geometry.lift(np.repeat(rows, s))
-    if len(lamps):
-        total += lamp_irradiance(lamps, flat, normals, geometry, lift)
-    if len(emitters):
-        total += area_irradiance(emitters, flat, normals, job_rng(seed, start, stop, 1), geometry, lift=lift)
-    return total.reshape(r, s, 3).mean(axis=1) + np.pi * np.asarray(sky)[None, :] * escape[rows, None]
+    total = lights.irradiance(geometry, points.reshape(-1, 3), normals, geometry.lift(np.repeat(rows, s)),
+                              job_rng(seed, start, stop, 1))
+    return total.reshape(r, s, 3).mean(axis=1) + np.pi * np.asarray(lights.sky)[None, :] * escape[:, None]

@@ -27,33 +27,17 @@ def one_blas_thread(job):
     return limited
 
 
-# Rows of F turned to float64 at once for a product: a few at a time stay in cache
-# (twice as fast at n = 10,000 as converting a whole block, bench/farm_probes.py).
-PRODUCT_ROWS = 8
-
-
 @one_blas_thread
-def block_product(vectors: np.ndarray, *blocks: FormFactorBlock) -> list[np.ndarray]:
-    """Job: rows of F·X for each of some blocks, (r, 3) float64 each.
+def block_product(vectors: np.ndarray, *blocks) -> list[np.ndarray]:
+    """Job: rows of F·X for each of some blocks (dense or sparse), (r, 3) float64 each.
 
     A block's rows come out the same whichever blocks share its job."""
-    products = []
-    for block in blocks:
-        out = np.empty((len(block.matrix), vectors.shape[1]))
-        for lo in range(0, len(block.matrix), PRODUCT_ROWS):
-            out[lo:lo + PRODUCT_ROWS] = block.matrix[lo:lo + PRODUCT_ROWS].astype(np.float64) @ vectors
-        products.append(out)
-    return products
+    return [block.product(vectors) for block in blocks]
 
 
 def block_summary(block: FormFactorBlock) -> tuple[int, int, np.ndarray, int]:
     """Job: what the client needs of a block without its matrix: rows, escape, rays."""
     return block.start, block.stop, block.escape, block.rays
-
-
-def block_rows(block: FormFactorBlock) -> np.ndarray:
-    """Job: the block's matrix, (r, n) float32 (to stream into the cache file)."""
-    return block.matrix
 
 
 @one_blas_thread
@@ -108,10 +92,15 @@ class BlockMatrix:
             rays += count
         return escape, rays
 
-    def row_blocks(self):
-        """F's row blocks, fetched one at a time (for streaming into the cache)."""
+    def blocks(self):
+        """F's blocks, fetched one at a time (for streaming into the cache)."""
         for handle in self.handles:
-            yield self.run.fetch([handle])[0].matrix
+            yield self.run.fetch([handle])[0]
+
+    def row_blocks(self):
+        """F's rows as dense blocks, fetched one at a time."""
+        for block in self.blocks():
+            yield block.matrix
 
     def dense(self) -> np.ndarray:
         """All of F, (n, n) float32, fetched here (tests, reciprocity, small scenes)."""

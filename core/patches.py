@@ -92,6 +92,35 @@ class Patches:
         """
         return _map_square(self.corners[patch], self.is_triangle[patch], uv)
 
+    def points_on(self, rows: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """Area-uniform points on each patch of rows from its own points of the unit square.
+
+        The same map as :meth:`sample_points`, broadcast over each patch's points rather
+        than gathering its corners once per point (the hot path of ray generation).
+
+        Parameters
+        ----------
+        rows : (r,) int64
+        uv : (r, m, 2) float64 in [0, 1)
+
+        Returns
+        -------
+        (r, m, 3) float64
+        """
+        c = self.corners[rows][:, None]                           # (r, 1, 4, 3)
+        s, t = uv[..., 0:1], uv[..., 1:2]
+        out = np.empty(uv.shape[:-1] + (3,))
+        triangle = self.is_triangle[rows]
+        quad = ~triangle
+        if quad.any():
+            q, sq, tq = c[quad], s[quad], t[quad]
+            out[quad] = (q[:, :, 0] + sq * (q[:, :, 1] - q[:, :, 0]) + tq * (q[:, :, 3] - q[:, :, 0])
+                         + sq * tq * (q[:, :, 0] - q[:, :, 1] + q[:, :, 2] - q[:, :, 3]))
+        if triangle.any():
+            q, root, tq = c[triangle], np.sqrt(s[triangle]), t[triangle]
+            out[triangle] = q[:, :, 0] + root * (q[:, :, 1] - q[:, :, 0]) + root * tq * (q[:, :, 2] - q[:, :, 1])
+        return out
+
     def albedo(self, patch: np.ndarray, slots: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """Reflectance at points given by barycentric weights of three corner slots, (k, 3).
 

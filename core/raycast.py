@@ -101,6 +101,20 @@ class Tracer:
             self._count(len(blocked[sl]))
         return blocked
 
+    def first_hits(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """The triangle each ray with a unit direction hits first, (k,) int64, -1 for none.
+
+        Asks Embree for the primitive alone, which is what form factors and the gather need.
+        """
+        triangle = np.full(len(origins), -1, np.int64)
+        if self._empty:
+            return triangle
+        for lo in range(0, len(origins), BATCH):
+            sl = slice(lo, lo + BATCH)
+            triangle[sl] = self._scene.run(_f32(origins[sl]), _f32(directions[sl]))
+            self._count(len(triangle[sl]))
+        return triangle
+
     def intersect(self, origins: np.ndarray, directions: np.ndarray,
                   skip: float | np.ndarray = 0.0) -> Hits:
         """Closest hits of rays with unit ``directions``, ignoring the first ``skip`` metres.

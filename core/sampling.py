@@ -63,15 +63,15 @@ def cosine_directions(normals: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    normals : (k, 3) float64, unit
-    uv : (k, 2) float64 in [0, 1)
+    normals : (k, 3) float64, unit; or (r, 1, 3), one normal for each row of uv
+    uv : (k, 2) float64 in [0, 1); or (r, m, 2)
 
     Returns
     -------
-    (k, 3) float64, unit
+    (k, 3) or (r, m, 3) float64, unit
     """
-    a = 2 * uv[:, 0] - 1
-    b = 2 * uv[:, 1] - 1
+    a = 2 * uv[..., 0] - 1
+    b = 2 * uv[..., 1] - 1
     first = np.abs(a) > np.abs(b)
     safe_a = np.where(a == 0, 1, a)
     safe_b = np.where(b == 0, 1, b)
@@ -79,5 +79,5 @@ def cosine_directions(normals: np.ndarray, uv: np.ndarray) -> np.ndarray:
     angle = np.where(first, np.pi / 4 * (b / safe_a), np.pi / 2 - np.pi / 4 * (a / safe_b))
     x, y = radius * np.cos(angle), radius * np.sin(angle)
     z = np.sqrt(np.maximum(0.0, 1 - x * x - y * y))
-    tangent, bitangent = tangent_frames(normals)
-    return x[:, None] * tangent + y[:, None] * bitangent + z[:, None] * normals
+    tangent, bitangent = (frame.reshape(normals.shape) for frame in tangent_frames(normals.reshape(-1, 3)))
+    return x[..., None] * tangent + y[..., None] * bitangent + z[..., None] * normals

@@ -78,7 +78,7 @@ async def _knock(address: str, security, timeout: float) -> None:
 # cost), so they go to a farm only when one was asked for, or when their inputs already
 # live on its workers.
 FARM_MIN_JOBS = 16
-HEAVY_JOBS = {"compute_block"}
+HEAVY_JOBS = {"compute_block", "gather_block"}
 
 
 class OnDemandFarm:

@@ -295,7 +295,7 @@ def test_full_disk_raises_and_leaves_no_temp_file(tmp_path, monkeypatch):
         file.write(b"GORALFF\0 half a header")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(cache_module, "_write", fill)
+    monkeypatch.setattr(cache_module, "_write_dense", fill)
     cache = FormFactorCache(tmp_path)
     with pytest.raises(CacheError, match="No space left"):
         cache.store(some_key("k"), *random_factors(4))
@@ -328,3 +328,53 @@ def test_default_folder_honours_xdg_cache_home(tmp_path, monkeypatch):
     for unset in ("", "relative/cache"):
         monkeypatch.setenv("XDG_CACHE_HOME", unset)
         assert FormFactorCache().folder == tmp_path / "home" / ".cache" / "goral" / "form_factors"
+
+
+@pytest.fixture(scope="module")
+def sparse_baked():
+    """Sparse rows of a Cornell box in several blocks, with their boundaries."""
+    from goral.core import formfactors, sparse
+    from goral.core.samples import cornell_box
+
+    patches = patches_of(cornell_box(), 0.1)
+    settings = FormFactorSettings(method="hemisphere", rays=64, block_rows=40)
+    geometry = PatchGeometry(patches)
+    boundaries = formfactors.row_blocks(len(patches), settings)
+    blocks = [sparse.compute_block(geometry, lo, hi, settings) for lo, hi in boundaries]
+    escape = np.concatenate([block.escape for block in blocks])
+    return patches, settings, boundaries, blocks, escape
+
+
+def test_sparse_round_trip_is_bit_identical_block_by_block(tmp_path, sparse_baked):
+    patches, settings, boundaries, blocks, escape = sparse_baked
+    cache = FormFactorCache(tmp_path)
+    key = cache_key(patches, settings, "sparse")
+    cache.store_sparse(key, iter(blocks), escape)
+    found = cache.load(key, len(patches), boundaries)
+    assert found.status == "hit" and len(found.matrix) == len(blocks) > 1
+    for stored, loaded in zip(blocks, found.matrix):
+        assert (loaded.start, loaded.stop, loaded.size) == (stored.start, stored.stop, stored.size)
+        for name in ("indptr", "indices", "values", "escape"):
+            assert np.array_equal(getattr(loaded, name), getattr(stored, name)), name
+    assert found.escape.tobytes() == escape.tobytes()
+
+
+def test_sparse_and_dense_entries_never_share_a_key_or_pass_for_each_other(tmp_path, sparse_baked):
+    patches, settings, boundaries, blocks, escape = sparse_baked
+    assert cache_key(patches, settings, "sparse") != cache_key(patches, settings, "dense")
+    cache = FormFactorCache(tmp_path)
+    key = cache_key(patches, settings, "sparse")
+    cache.store_sparse(key, blocks, escape)
+    found = cache.load(key, len(patches))                          # asked for a dense one
+    assert found.status == "corrupt" and "sparse matrix, expected a dense" in found.warning
+
+
+@pytest.mark.parametrize("damage", [truncate, flip_payload_byte, extended])
+def test_damaged_sparse_file_is_corrupt(tmp_path, sparse_baked, damage):
+    patches, settings, boundaries, blocks, escape = sparse_baked
+    cache = FormFactorCache(tmp_path)
+    key = cache_key(patches, settings, "sparse")
+    path = cache.store_sparse(key, blocks, escape)
+    path.write_bytes(damage(path.read_bytes()))
+    found = cache.load(key, len(patches), boundaries)
+    assert found.status == "corrupt" and not path.exists() and "recomputed" in found.warning

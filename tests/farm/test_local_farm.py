@@ -51,6 +51,35 @@ def test_any_worker_count_gives_the_same_bits(in_process, workers):
     assert np.array_equal(image, expected_image)
 
 
+SPARSE = BakeSettings(patch_size=0.08, method="sparse", gather_rays=16,
+                      form_factors=FormFactorSettings(rays=64, block_rows=16))
+
+
+@pytest.fixture(scope="module")
+def sparse_in_process():
+    return bake(cornell_box(), SPARSE)
+
+
+def test_a_sparse_bake_gives_the_same_bits_on_any_worker_count_and_after_a_kill(sparse_in_process):
+    expected = sparse_in_process
+    for workers in (1, 2, 3):
+        with farm_runner(workers=workers) as run:
+            result = bake(cornell_box(), SPARSE, run=run)
+            assert np.array_equal(result.form_factors, expected.form_factors)
+        assert np.array_equal(result.solution.radiosity, expected.solution.radiosity)
+        assert np.array_equal(result.corner_radiance, expected.corner_radiance)
+    with LocalFarm(workers=3) as farm, farm_runner(scheduler=farm.address) as run:
+        victim = farm.worker_processes()[1]
+
+        def kill_once(stage, done, total):
+            if stage == "form_factors" and done >= 2 and victim.poll() is None:
+                victim.send_signal(signal.SIGKILL)
+
+        result = bake(cornell_box(), SPARSE, run=run, progress=kill_once)
+    assert victim.poll() is not None
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
+
+
 def test_a_worker_killed_during_form_factors_changes_nothing(in_process):
     expected, _ = in_process
     with LocalFarm(workers=3) as farm, farm_runner(scheduler=farm.address) as run:

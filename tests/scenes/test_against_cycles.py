@@ -253,16 +253,15 @@ def test_each_material_and_light_matches_cycles_per_object(tmp_path, cache, setu
 
 
 # --------------------------------------------------------------------- 2. the Cornell box
-# 64×64, Goral at 1.75 cm patches (6528) with hemisphere form factors, Cycles at 2048 spp
-# (at 1024 its noise alone moves the median block error from 1.3 % to 2 %). Measured with
-# bpy 5.0.1 over the 60 blocks without the light: median error 1.4 %, 51 of 60 within 5 %,
-# the worst 9.9 %, the image mean −0.9 %.
-# Blocks beyond 5 % are discretisation, each looked at pixel by pixel: the floor in the
-# short block's deep shadow (radiance ~0.01, with the floor's open front edge, where a
-# boundary node is the mean of the patches beside it), the ceiling–wall corner creases
-# (flat faces share no nodes, so a darkening corner is flattened) and the noise of
-# 1024 hemisphere rays per patch; analytic form factors at 2.5 cm patches leave 55 of 60
-# blocks within 5 % but take 100 s. So the test holds the statistics, not every block.
+# 64×64, Goral at 1.75 cm patches (6528) by the default method (sparse, 256 rays per patch,
+# final gather of 256 rays per node), Cycles at 2048 spp (at 1024 its noise alone moves the
+# median block error from 1.3 % to 2 %). Measured with bpy 5.0.1 over the 60 blocks without
+# the light: median error 0.72 %, 57 of 60 within 5 %, the worst 6.2 %, the image mean
+# −0.7 %. (Nodal averages of dense hemisphere form factors gave 1.4 %, 51, 9.9 %, −0.9 %:
+# the gather removed the flattened corner creases and most of the shadow error.)
+# Blocks beyond 5 % are in the short block's deep shadow on the floor (radiance ~0.01, by
+# the floor's open front edge) and the gather's noise. So the test holds the statistics,
+# not every block.
 #
 # The four blocks holding the light's outline are left out. A block mean there is a
 # sub-pixel measurement of an edge between radiance 11 and 0.05 (0.02 px of edge moves it
@@ -273,7 +272,7 @@ def test_each_material_and_light_matches_cycles_per_object(tmp_path, cache, setu
 # rendering the light alone gives the geometric 5 %).
 # Image-border blocks stay in: the box's open front is geometry both renderers draw alike.
 
-CORNELL = ["--patch-size", "0.0175", "--form-factors", "hemisphere", "--aa", "16", "--solver", "gauss_seidel"]
+CORNELL = ["--patch-size", "0.0175", "--aa", "16"]
 
 
 def test_the_cornell_box_agrees_with_cycles_on_8x8_block_means(tmp_path, cache):
@@ -295,9 +294,9 @@ def test_the_cornell_box_agrees_with_cycles_on_8x8_block_means(tmp_path, cache):
     print(f"\nCornell box, {report['patches']} patches: {summary}")
     assert keep.sum() == 60                                  # the light's outline spans 4 blocks
     np.testing.assert_allclose(goral.mean((0, 1)), cycles.mean((0, 1)), rtol=0.02, err_msg=summary)
-    assert np.median(error) < 0.025, summary
-    assert np.mean(error < 0.05) >= 0.8, summary             # 48 of 60
-    assert error.max() < 0.15, summary
+    assert np.median(error) < 0.015, summary
+    assert np.mean(error < 0.05) >= 0.9, summary             # 54 of 60
+    assert error.max() < 0.10, summary
 
 
 # ------------------------------------------------------------ 3. the baked colours in Cycles

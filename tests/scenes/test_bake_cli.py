@@ -41,7 +41,7 @@ def test_every_sample_scene_bakes_end_to_end(tmp_path, name, flags):
     report = blends.report(tmp_path / "report.json")
     assert set(report) >= {"goral_version", "blender_version", "patches", "rays", "stages", "solver",
                            "form_factor_cache", "objects"}
-    assert set(report["stages"]) == {"export", "form_factors", "solve", "render", "writeback"}
+    assert set(report["stages"]) == {"export", "form_factors", "solve", "gather", "render", "writeback"}
     assert report["form_factor_cache"] == "miss" and report["rays"] > 0
     for values in report["objects"].values():
         assert values["area_m2"] > 0 and np.all(np.isfinite(values["mean_radiance"]))

@@ -1,0 +1,87 @@
+"""The final gather against closed forms: the lamp law, the furnace, and the exact gather
+of a dense solution by contour integrals."""
+
+import numpy as np
+import pytest
+
+from goral.core import gather
+from goral.core.bake import BakeSettings, bake
+from goral.core.formfactors import FormFactorSettings, point_to_polygons
+from goral.core.geometry import PatchGeometry
+from goral.core.lighting import DirectLights, face_emitters
+from goral.core.patches import subdivide
+from goral.core.samples import cornell_box, furnace_box
+from goral.core.scene import AreaEmitters, Lamps, Scene, check
+from goral.core.sampling import job_rng, stratified_square
+
+
+def test_a_lamp_over_a_plane_follows_the_inverse_square_cosine_law_at_every_node():
+    plane = Scene.from_polygons([np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], float)],
+                                rho=(0.5,) * 3, two_sided=False,
+                                lamps=Lamps.make([{"kind": "point", "position": (0.3, -0.2, 1.5),
+                                                   "power": (100.0,) * 3, "soft_falloff": False}]))
+    patches = subdivide(check(plane), 0.5)
+    geometry = PatchGeometry(patches)
+    lights = DirectLights(plane.lamps, AreaEmitters.none(), AreaEmitters.none(), np.zeros(3))
+    irradiance = gather.gather(geometry, lights, np.zeros((len(patches), 3)), rays=16)
+    points, normals, _ = gather.node_frames(patches)
+    offset = np.array([0.3, -0.2, 1.5]) - points
+    distance = np.linalg.norm(offset, axis=1)
+    by_hand = 100.0 / (4 * np.pi) * offset[:, 2] / distance ** 3    # I·cosθ / d²
+    assert irradiance[:, 0] == pytest.approx(by_hand, rel=1e-9)
+
+
+@pytest.mark.parametrize("method", ["dense", "sparse"])
+def test_furnace_corners_show_emission_over_one_minus_rho(method):
+    result = bake(furnace_box(rho=0.7, emission=1.5),
+                  BakeSettings(patch_size=0.25, method=method, tolerance=1e-9, gather_rays=64))
+    assert np.allclose(result.corner_radiance, 1.5 / (1 - 0.7), rtol=1e-2)
+
+
+def exact_gather(geometry: PatchGeometry, exitance: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                 lift: np.ndarray, own_face: np.ndarray, per_axis: int = 4) -> np.ndarray:
+    """H(x) = Σ_j B_j · F(x → A_j) · V, the contour integral over every patch but those of
+    the point's own face, with per_axis² visibility rays to stratified points of each: the
+    gather's exact answer, (k, 3)."""
+    patches = geometry.patches
+    n = len(patches)
+    total = np.zeros((len(points), 3))
+    rng = job_rng(0, 99)
+    for index in range(len(points)):
+        x = np.broadcast_to(points[index], (n, 3))
+        nx = np.broadcast_to(normals[index], (n, 3))
+        value = point_to_polygons(x, nx, patches.corners, patches.normals)
+        value[patches.face == own_face[index]] = 0.0  # its own (flat) face it cannot see
+        seen = np.flatnonzero(value > 0)
+        uv = stratified_square(len(seen), per_axis, rng)
+        targets = patches.points_on(seen, uv) + geometry.lift(seen)[:, None, None] * patches.normals[seen, None]
+        origin = points[index] + lift[index] * normals[index]
+        blocked = geometry.tracer.occluded(np.broadcast_to(origin, (targets.size // 3, 3)), targets.reshape(-1, 3))
+        value[seen] *= 1.0 - blocked.reshape(len(seen), -1).mean(axis=1)
+        total[index] = value @ exitance
+    return total
+
+
+def test_the_gather_of_a_dense_solution_agrees_with_its_exact_gather():
+    result = bake(cornell_box(), BakeSettings(patch_size=0.1, form_factors=FormFactorSettings(samples=2)))
+    geometry = result.geometry
+    points, normals, patch = gather.node_frames(result.patches)
+    # Nodes clear of other surfaces: near a contact the segments of the exact gather graze
+    # the floor's float32 triangles and its visibility is the less reliable of the two.
+    face = result.patches.face
+    distance = np.linalg.norm(points[:, None] - result.patches.centres[None], axis=2)
+    other = face[None, :] != face[patch][:, None]
+    clear = np.flatnonzero(np.where(other, distance, np.inf).min(axis=1) > 0.1)
+    chosen = np.sort(np.random.default_rng(3).choice(clear, 40, replace=False))
+    # the lamp of the box integrated exactly, as bakes do; rays gather the rest
+    lamp = DirectLights(Lamps.none(), AreaEmitters.none(), face_emitters(result.checked), np.zeros(3))
+    B = result.solution.radiosity
+    rest = B - np.pi * result.patches.emission
+    sampled = np.concatenate([gather.gather_block(geometry, lamp, rest, points, normals, patch, i, i + 1, 4096, 0)
+                              for i in chosen])
+    exact = exact_gather(geometry, B, points[chosen], normals[chosen], geometry.lift(patch[chosen]),
+                         face[patch[chosen]])
+    # 4096 stratified rays against 16 visibility rays per patch: a per cent and a half on
+    # average; single bands of single points differ by up to ~18 % (both sides are noisy)
+    assert np.abs(sampled - exact).sum() / exact.sum() < 0.015
+    assert np.all(np.abs(sampled - exact) <= 0.25 * exact + 0.02 * exact.mean())
