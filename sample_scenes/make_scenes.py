@@ -1,4 +1,4 @@
-"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box and a still life.
+"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box, still life, furnished room.
 
 Run with the project's Python (bpy 5.0 as a module)::
 
@@ -253,6 +253,29 @@ def sit_on_floor(obj: bpy.types.Object) -> None:
     obj.location.z -= lowest
 
 
+def add_box(bm: bmesh.types.BMesh, size, centre, bevel: float = 0.0, segments: int = 1) -> None:
+    """Add to bm an axis-aligned box of ``size`` (x, y, z) metres centred at ``centre``.
+
+    With ``bevel`` > 0 every edge is rounded by a bevel of that width in ``segments``
+    steps: a box then has 6 + 12·s + 6·s² faces (150 for s = 4, 486 for s = 8). A bevel
+    cuts into the box, so its bounding box, and a bottom resting on z = 0, stay put.
+    """
+    matrix = Matrix.Translation(centre) @ Matrix.Diagonal((*size, 1.0))
+    verts = bmesh.ops.create_cube(bm, size=1.0, matrix=matrix)["verts"]
+    if bevel > 0.0:
+        edges = list({edge for vert in verts for edge in vert.link_edges})
+        bmesh.ops.bevel(bm, geom=verts + edges, offset=bevel, offset_type="OFFSET", segments=segments,
+                        profile=0.5, affect="EDGES", clamp_overlap=True)
+
+
+def boxes_mesh(name: str, boxes, material: bpy.types.Material, smooth: bool = False) -> bpy.types.Mesh:
+    """One mesh of several boxes, each ``(size, centre[, bevel, segments])`` as add_box takes them."""
+    def build(bm):
+        for box in boxes:
+            add_box(bm, *box)
+    return bmesh_mesh(name, build, material, smooth)
+
+
 # ---------------------------------------------------------------------------
 # Scenes
 # ---------------------------------------------------------------------------
@@ -377,7 +400,145 @@ def still_life() -> bpy.types.Scene:
     return scene
 
 
-SCENES = {"cornell_box": cornell_box, "furnace_box": furnace_box, "still_life": still_life}
+ROOM_SIZE = (5.0, 4.0, 2.7)   # metres: x (left to right), y (front to back), z (up)
+
+
+def furnished_room() -> bpy.types.Scene:
+    """A closed living room, 5 × 4 × 2.7 m, with bevelled furniture, a ceiling light,
+    a table lamp and a window, all diffuse: about 17 000 faces."""
+    scene = new_scene()
+    scene.name = "Furnished Room"
+    width, depth, height = ROOM_SIZE
+    x0, x1, y0, y1 = -width / 2, width / 2, -depth / 2, depth / 2
+
+    # Diffuse-like Principled BSDFs throughout (roughness 1, specular 0), linear colours.
+    paint = principled_material("Wall Paint", (0.70, 0.66, 0.58))
+    ceiling_white = principled_material("Ceiling White", (0.80, 0.80, 0.78))
+    oak = principled_material("Oak Floor", (0.40, 0.24, 0.12))
+    table_wood = principled_material("Table Wood", (0.50, 0.33, 0.18))
+    walnut = principled_material("Walnut", (0.16, 0.08, 0.04))
+    sofa_fabric = principled_material("Sofa Fabric", (0.08, 0.18, 0.32))
+    cushion_fabric = principled_material("Cushion Fabric", (0.55, 0.45, 0.30))
+    shelf_white = principled_material("Shelf White", (0.65, 0.65, 0.62))
+    cabinet_red = principled_material("Cabinet Red", (0.45, 0.08, 0.05))
+    lamp_grey = principled_material("Lamp Grey", (0.30, 0.30, 0.30))
+    box_colours = {"Red": (0.60, 0.10, 0.06), "Yellow": (0.70, 0.50, 0.08),
+                   "Green": (0.12, 0.40, 0.10), "Blue": (0.08, 0.15, 0.50)}
+    box_materials = {name: principled_material(f"Box {name}", colour) for name, colour in box_colours.items()}
+    window_glow = emissive_material("Window Glow", (0.8, 0.8, 0.8), (4.0, 4.6, 5.5))   # a bluish sky
+
+    # The shell: six quads facing into the room, the window a quad 1 cm in front of the back wall.
+    def quad(origin, u, v) -> list[tuple]:
+        """Corners origin, +u, +u+v, +v: the face's normal is u × v."""
+        o, u, v = (np.asarray(a, float) for a in (origin, u, v))
+        return [tuple(o), tuple(o + u), tuple(o + u + v), tuple(o + v)]
+
+    shell = {
+        "Floor": (quad((x0, y0, 0), (width, 0, 0), (0, depth, 0)), oak),
+        "Ceiling": (quad((x0, y0, height), (0, depth, 0), (width, 0, 0)), ceiling_white),
+        "Back Wall": (quad((x0, y1, 0), (width, 0, 0), (0, 0, height)), paint),
+        "Front Wall": (quad((x1, y0, 0), (-width, 0, 0), (0, 0, height)), paint),
+        "Left Wall": (quad((x0, y0, 0), (0, depth, 0), (0, 0, height)), paint),
+        "Right Wall": (quad((x1, y1, 0), (0, -depth, 0), (0, 0, height)), paint),
+        "Window": (quad((0.3, y1 - 0.01, 0.9), (1.4, 0, 0), (0, 0, 1.2)), window_glow),
+    }
+    for name, (corners, material) in shell.items():
+        mesh_object(scene, name, polygon_mesh(name, [corners], material))
+
+    def furniture(name, boxes, material, location, turn_degrees=0.0, smooth=False, on_floor=True):
+        """An object of bevelled boxes placed at ``location`` (its local origin: the floor below
+        its middle), turned about z; with ``on_floor`` its lowest point is put on z = 0."""
+        obj = mesh_object(scene, name, boxes_mesh(name, boxes, material, smooth))
+        obj.location = location
+        obj.rotation_euler.z = math.radians(turn_degrees)
+        if on_floor:
+            sit_on_floor(obj)
+        return obj
+
+    # Sofa against the left wall, facing +x: frame, arms and back, then soft cushions on it.
+    sofa_at = (x0 + 0.50, -0.2, 0.0)
+    furniture("Sofa", [((0.90, 2.00, 0.40), (0.00, 0.0, 0.200), 0.03, 10),      # base
+                       ((0.20, 2.00, 0.45), (-0.35, 0.0, 0.625), 0.03, 10),     # back
+                       ((0.70, 0.18, 0.22), (0.10, -0.91, 0.510), 0.03, 10),    # arms
+                       ((0.70, 0.18, 0.22), (0.10, 0.91, 0.510), 0.03, 10)],
+              sofa_fabric, sofa_at)
+    seat, back = (0.68, 0.80, 0.14), (0.16, 0.80, 0.38)
+    furniture("Sofa Cushions", [(seat, (0.10, -0.41, 0.47), 0.04, 14), (seat, (0.10, 0.41, 0.47), 0.04, 14),
+                                (back, (-0.17, -0.41, 0.73), 0.05, 14), (back, (-0.17, 0.41, 0.73), 0.05, 14)],
+              cushion_fabric, sofa_at, smooth=True, on_floor=False)   # resting on the sofa's base (z = 0.40)
+
+    # Dining table, 1.4 × 0.8 m, top 75 cm up, legs set 6 cm in from the edges.
+    legs = [((0.05, 0.05, 0.71), (sx * 0.615, sy * 0.315, 0.355), 0.005, 2) for sx in (-1, 1) for sy in (-1, 1)]
+    furniture("Table", [((1.40, 0.80, 0.04), (0.0, 0.0, 0.73), 0.01, 14), *legs], table_wood, (0.7, 0.2, 0.0))
+
+    # Four chairs (seat 47 cm up, front along local +y, back posts and a rail behind).
+    chair = [((0.44, 0.42, 0.04), (0.0, 0.0, 0.45), 0.008, 8),                                       # seat
+             *[((0.035, 0.035, 0.43), (sx * 0.1925, sy * 0.1925, 0.215), 0.004, 2)
+               for sx in (-1, 1) for sy in (-1, 1)],                                                 # legs
+             *[((0.035, 0.035, 0.45), (sx * 0.1925, -0.1925, 0.695), 0.004, 2) for sx in (-1, 1)],   # posts
+             ((0.42, 0.025, 0.16), (0.0, -0.1925, 0.84), 0.006, 8)]                                   # rail
+    # The rail runs into the posts, as modelled parts often do: its big faces' corners are inside them.
+    for name, location, turn in (("Chair Left", (-0.20, 0.20, 0.0), -90.0),
+                                 ("Chair Right", (1.60, 0.20, 0.0), 90.0),
+                                 ("Chair Back", (0.70, 0.75, 0.0), 180.0),
+                                 ("Chair Front", (0.45, -0.50, 0.0), 20.0)):
+        furniture(name, chair, walnut, location, turn)
+
+    # Shelf unit against the back wall: sides, five boards, a back panel; boxes on the boards.
+    shelf_at = np.array([-1.0, y1 - 0.05 - 0.175, 0.0])
+    board_tops = (0.08, 0.50, 0.92, 1.34, 1.80)
+    boards = [((0.96, 0.34, 0.02), (0.0, -0.005, top - 0.01), 0.003, 2) for top in board_tops]
+    furniture("Shelf", [((0.02, 0.35, 1.80), (sx * 0.49, 0.0, 0.90), 0.003, 2) for sx in (-1, 1)]
+              + boards + [((0.96, 0.01, 1.80), (0.0, 0.17, 0.90), 0.0, 1)], shelf_white, tuple(shelf_at))
+    # (colour, size, x on the board, bottom z): each box rests on a board or on another box.
+    boxes = (("Red", (0.40, 0.30, 0.30), -0.20, board_tops[0]),
+             ("Yellow", (0.30, 0.28, 0.25), 0.20, board_tops[1]),
+             ("Green", (0.20, 0.25, 0.30), -0.25, board_tops[1]),
+             ("Red", (0.35, 0.30, 0.20), 0.10, board_tops[2]),
+             ("Yellow", (0.15, 0.15, 0.15), 0.12, board_tops[2] + 0.20),
+             ("Blue", (0.50, 0.30, 0.25), -0.10, board_tops[3]))
+    for k, (colour, size, x, bottom) in enumerate(boxes, start=1):
+        furniture(f"Box {k}", [(size, (0.0, 0.0, size[2] / 2), 0.01, 3)], box_materials[colour],
+                  tuple(shelf_at + (x, -0.01, bottom)), on_floor=False)
+
+    # Cabinet against the right wall: plinth, body and two doors facing the room (-x).
+    cabinet_at = (x1 - 0.05 - 0.225, 1.0, 0.0)
+    doors = [((0.02, 0.57, 0.64), (-0.235, sy * 0.29, 0.44), 0.004, 6) for sy in (-1, 1)]
+    furniture("Cabinet", [((0.41, 1.16, 0.08), (0.0, 0.0, 0.04), 0.0, 1),
+                          ((0.45, 1.20, 0.72), (0.0, 0.0, 0.44), 0.01, 6), *doors], cabinet_red, cabinet_at)
+
+    # A table lamp on the cabinet (base and stem); its bulb is the point light above the stem.
+    lamp_at = np.array([cabinet_at[0], cabinet_at[1] + 0.35, 0.80])
+
+    def lamp(bm):
+        for radius, z, length in ((0.08, 0.0, 0.02), (0.012, 0.02, 0.35)):
+            bmesh.ops.create_cone(bm, cap_ends=True, segments=24, radius1=radius, radius2=radius, depth=length,
+                                  matrix=Matrix.Translation((0.0, 0.0, z + length / 2)))
+    lamp_object = mesh_object(scene, "Lamp", bmesh_mesh("Lamp", lamp, lamp_grey, smooth=False))
+    lamp_object.location = tuple(lamp_at)
+
+    # Everything is closed or faces into the room: nothing sees the faces' backs.
+    one_sided(*bpy.data.materials)
+
+    light_object(scene, "Ceiling Light", "AREA", 200.0,
+                 look_at((0.7, 0.2, height - 0.02), (0.7, 0.2, 0.0), up=(0.0, 1.0, 0.0)), shape="SQUARE", size=1.0)
+    bulb = np.eye(4)
+    bulb[:3, 3] = lamp_at + (0.0, 0.0, 0.44)   # 7 cm above the stem; a point light shines every way
+    light_object(scene, "Lamp Bulb", "POINT", 40.0, bulb, shadow_soft_size=0.05)
+    set_world(scene, (0.0, 0.0, 0.0), 0.0)   # closed room: no ray reaches the world
+
+    camera = Camera(look_at((2.20, -1.85, 1.60), (-0.3, 1.2, 0.6)), lens_mm=22.0, sensor_width_mm=36.0,
+                    resolution_x=640, resolution_y=480, clip_start=0.05)
+    camera_object(scene, "Camera", camera)
+    # Lit surfaces reach radiance 1-4 (the table top about 3), past Standard's white; AgX,
+    # Blender's default view, keeps them apart.
+    scene.view_settings.view_transform = "AgX"
+    reference_render(scene, samples_per_pixel=128, bounces=32)
+    return scene
+
+
+SCENES = {"cornell_box": cornell_box, "furnace_box": furnace_box, "still_life": still_life,
+          "furnished_room": furnished_room}
 
 
 def save(path: pathlib.Path) -> None:
