@@ -214,6 +214,7 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
         "solver": {"method": result.solution.method, "iterations": int(result.solution.iterations),
                    "residual": float(result.solution.residual)},
         "form_factor_cache": result.cache_status,
+        "gather_cache": result.gather_cache_status,
         "skipped_faces": result.checked.skipped_faces,
         "objects": objects,
     }

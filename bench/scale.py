@@ -92,11 +92,14 @@ def bake_once(patch_size: float, workers: int | None, out: Path, extra: list[str
         raise SystemExit(f"bake failed ({process.returncode}):\n{stderr}")
     found = re.search(r"Maximum resident set size \(kbytes\): (\d+)", stderr)
     result = json.loads(report.read_text())
-    goral = [p for p in peaks.values() if "goral" in p["command"] or "-m goral" in p["command"]]
+    goral = [p for p in peaks.values() if "goral" in p["command"]]
+    bake = [p["peak_rss_bytes"] for p in goral if "goral bake" in p["command"]]
     return {"patch_size": patch_size, "workers": workers, "command": " ".join(command), "wall_seconds": wall,
             "report": result, "time_v_max_rss_bytes": int(found.group(1)) * 1024 if found else None,
             "processes": peaks,
-            "peak_rss_bytes": max((p["peak_rss_bytes"] for p in goral), default=None),
+            "peak_rss_bytes": max(bake, default=None),
+            # each process's own peak, added: an upper bound on the whole farm's peak
+            "summed_peak_rss_bytes": sum(p["peak_rss_bytes"] for p in goral),
             "stage_seconds": sum(result["stages"].values())}
 
 
@@ -115,6 +118,8 @@ def plot(runs: list[dict], path: Path) -> None:
     left.grid(True, which="both", alpha=0.3)
     left.legend()
     right.loglog(patches, [r["peak_rss_bytes"] / 2**20 for r in runs], "o-", label="peak RSS, bake process")
+    right.loglog(patches, [r["summed_peak_rss_bytes"] / 2**20 for r in runs], "s--",
+                 label="peak RSS, all processes (summed)")
     right.set_xlabel("patches")
     right.set_ylabel("MiB")
     right.grid(True, which="both", alpha=0.3)
@@ -140,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         runs.append(run)
         stages = {k: round(v, 2) for k, v in run["report"]["stages"].items()}
         print(f"{run['report']['patches']:>9} patches  {run['wall_seconds']:7.2f} s wall  "
-              f"{run['stage_seconds']:7.2f} s stages  peak {run['peak_rss_bytes'] / 2**20:7.0f} MiB  {stages}",
+              f"{run['stage_seconds']:7.2f} s stages  peak {run['peak_rss_bytes'] / 2**20:6.0f} MiB bake, "
+              f"{run['summed_peak_rss_bytes'] / 2**20:6.0f} MiB all processes  {stages}",
               flush=True)
     results = {"argv": sys.argv, "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                                              "memory_bytes": psutil.virtual_memory().total},

@@ -106,8 +106,15 @@ class Bake:
     node_irradiance : (q, 3) H/π averaged at shading nodes (lighting without albedo)
     corner_radiance, corner_irradiance : (c, 3) the same at the scene's corners, front side
     seconds : per stage; rays : all rays cast
-    cache_status : "hit", "miss" or "off" for the form-factor cache
+    cache_status : "hit", "miss" or "off" for the form-factor cache, "reused" for F taken
+        from an earlier bake
     method : the light-transport method that ran ("dense" or "sparse")
+    gather : the final gather's rows and frames (None without a final gather)
+    key : what F depends on (geometry and settings), as the cache keys it
+    settings : the settings the bake ran with, the method's defaults filled in
+    lights_key : what the direct light depends on besides geometry (a digest of the lights)
+    node_direct : (q, 3) direct irradiance at the gather's nodes (None without a gather)
+    gather_cache_status : as cache_status, for the final gather's rows
     warnings : one-line messages for the user (a discarded cache file, say)
     """
 
@@ -129,6 +136,12 @@ class Bake:
     cache_status: str = "off"
     warnings: list = field(default_factory=list)
     method: str = "dense"
+    gather: gather.GatherMap | None = None
+    key: str = ""
+    settings: BakeSettings | None = None
+    lights_key: str = ""
+    node_direct: np.ndarray | None = None
+    gather_cache_status: str = "off"
 
     @property
     def form_factors(self) -> np.ndarray:
@@ -216,13 +229,51 @@ def cached_sparse_form_factors(geometry: PatchGeometry, settings: FormFactorSett
     return matrix, escape, rays, "miss"
 
 
+def cached_gather(geometry: PatchGeometry, settings: BakeSettings, cache: FormFactorCache | None,
+                  run: JobRunner = run_here, progress: Progress | None = None,
+                  warnings: list | None = None) -> tuple[gather.GatherMap, str]:
+    """The final gather's rows (kept where computed) from the cache or computed and stored.
+
+    Like F, they depend on geometry and settings alone, so a re-bake after a colour or
+    light change gathers again without a ray.
+    """
+    warnings = [] if warnings is None else warnings
+    patches = geometry.patches
+    frames = gather.node_frames(patches)
+    rays, q = settings.gather_rays, len(frames)
+    boundaries = gather.node_blocks(q, rays)
+    key = None
+    if cache is not None:
+        key = cache_key(patches, replace(settings.form_factors, rays=rays, method="hemisphere"), "gather")
+        found = cache.load(key, q, boundaries, columns=len(patches), extra=3)
+        if found.warning:
+            warnings.append(found.warning)
+        if found.status == "hit":
+            blocks = [gather.GatherRows(rows, found.extra[rows.start:rows.stop]) for rows in found.matrix]
+            return gather.GatherMap(frames, BlockMatrix(run_here, blocks, q), found.extra, found.escape, rays), "hit"
+    matrix = gather.gather_matrix(geometry, frames, rays, settings.form_factors.seed, run, progress)
+    escape, _ = matrix.summaries()
+    points = gather.gathered_points(matrix)
+    if cache is None:
+        return gather.GatherMap(frames, matrix, points, escape, rays), "off"
+    try:
+        cache.store_sparse(key, (block.rows for block in matrix.blocks()), escape, columns=len(patches),
+                           extra=points)
+    except CacheError as error:
+        warnings.append(str(error))
+    return gather.GatherMap(frames, matrix, points, escape, rays), "miss"
+
+
 def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner = run_here,
          progress: Progress | None = None, cache: FormFactorCache | None = None,
-         announce: Callable[[str], None] | None = None) -> Bake:
+         announce: Callable[[str], None] | None = None, reuse: Bake | None = None) -> Bake:
     """Bake diffuse global illumination for a scene given as arrays.
 
     ``announce`` receives one line saying which method runs and the memory it needs,
     before any work; a bake over the memory budget raises SceneError instead.
+    ``reuse`` is an earlier bake whose form factors and gather stay valid if the geometry
+    and settings are the same (a re-solve after a colour, emission or light change):
+    they are taken from it, and no ray is cast for them.
     """
     seconds = {}
     warnings: list[str] = []
@@ -233,7 +284,10 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     if announce is not None:
         announce(plan.describe())
     settings = _resolved(settings, plan.method)
-    geometry = PatchGeometry(patches)
+    kind = "sparse" if plan.method == "sparse" else "dense"
+    key = cache_key(patches, settings.form_factors, kind)
+    same = reuse is not None and reuse.key == key and reuse.settings.reciprocity == settings.reciprocity
+    geometry = reuse.geometry.recoloured(patches) if same else PatchGeometry(patches)
     faces = lighting.face_emitters(checked)
     exact_faces = faces if faces is not None else AreaEmitters.none()
     # Emissive faces are integrated exactly for display always, and for the patches too by
@@ -242,7 +296,9 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     seconds["patches"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    if plan.method == "sparse":
+    if same:
+        matrix, escape, rays, cache_status = reuse.matrix, reuse.escape, 0, "reused"
+    elif plan.method == "sparse":
         matrix, escape, rays, cache_status = cached_sparse_form_factors(geometry, settings.form_factors,
                                                                         cache, run, progress, warnings)
     else:
@@ -261,7 +317,11 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     before = geometry.tracer.rays_cast
     patch_lights = lighting.DirectLights(scene.lamps, scene.area_emitters,
                                          exact_faces if faces_direct else AreaEmitters.none(), scene.sky)
-    direct = _direct(geometry, patch_lights, escape, settings, run)
+    lights_key = patch_lights.fingerprint()
+    # Direct light depends on geometry and lights alone: a re-solve after a colour change
+    # keeps it; one after a lamp change casts its shadow rays again.
+    same_lights = same and reuse.lights_key == lights_key
+    direct = reuse.direct if same_lights else _direct(geometry, patch_lights, escape, settings, run)
     rays += geometry.tracer.rays_cast - before
     own = np.pi * patches.emission  # what emitters give by themselves
     transported = faces_direct and faces is not None
@@ -278,10 +338,20 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     exact_own = own if faces is not None else 0.0
     irradiance = direct + matrix.product(solution.radiosity - (own if transported else 0.0))
     clock = time.perf_counter()
+    found = node_direct = None
+    gather_status = "off"
     if settings.gather_rays > 0:
-        display_lights = lighting.DirectLights(scene.lamps, scene.area_emitters, exact_faces, scene.sky)
-        node_irradiance = gather.gather(geometry, display_lights, solution.radiosity - exact_own,
-                                        settings.gather_rays, settings.form_factors.seed, run, progress) / np.pi
+        if same and reuse.gather is not None and reuse.gather.rays == settings.gather_rays:
+            found, gather_status = reuse.gather, "reused"
+        else:
+            found, gather_status = cached_gather(geometry, settings, cache, run, progress, warnings)
+        if same_lights and found is reuse.gather and reuse.node_direct is not None:
+            node_direct = reuse.node_direct
+        else:
+            display_lights = lighting.DirectLights(scene.lamps, scene.area_emitters, exact_faces, scene.sky,
+                                                   display_shadow_rays(settings.gather_rays))
+            node_direct = gather.direct(geometry, display_lights, found, settings.form_factors.seed, run)
+        node_irradiance = gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi
         node_radiance = (shading.node_values(patches, patches.rho) * node_irradiance
                          + shading.node_values(patches, patches.emission))
     else:
@@ -291,7 +361,13 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     return Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
                 node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
                 shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings,
-                plan.method)
+                plan.method, found, key, settings, lights_key, node_direct, gather_status)
+
+
+def display_shadow_rays(gather_rays: int) -> int:
+    """Shadow rays per shading node and area light: a penumbra on display needs more than
+    the patches' 4 (16 for the medium preset's 256 gather rays, 64 for high's 1024)."""
+    return max(16, gather_rays // 16)
 
 
 def _resolved(settings: BakeSettings, method: str) -> BakeSettings:

@@ -9,12 +9,14 @@ File format, one file per key, ``<key>.goralff`` (key: 64 hex digits of sha256):
 - 8 bytes: magic ``b"GORALFF\\0"``
 - 4 bytes: header length H, uint32 little-endian (the header fills the first HEADER_BYTES)
 - H bytes: UTF-8 JSON, space-padded, ``{"format": FORMAT_VERSION, "key": key, "kind": …,
-  "patches": n, "entries": e, "payload_bytes": …, "sha256": payload digest}``
+  "patches": n (rows), "columns": m, "entries": e, "extra": k, "payload_bytes": …,
+  "sha256": payload digest}``
 - payload of a "dense" entry: F, (n, n) float32 little-endian, row-major, then escape,
   (n,) float32
 - payload of a "sparse" entry (rows in compressed form, ``sparse.SparseBlock``): for each
   row block in order its columns (e_b,) int32 then its values (e_b,) float32, then the row
-  pointers of all rows, (n + 1,) int64, then escape, (n,) float32
+  pointers of all rows, (n + 1,) int64, then escape, (n,) float32, then k float64 per row
+  (the points a final gather's rows were gathered at, for one)
 
 The header is written last, over a placeholder of the same size, so F is streamed to the
 file block by block and never held whole.
@@ -57,6 +59,7 @@ _KEY = re.compile(r"[0-9a-f]{64}")
 HEADER_BYTES = 512  # magic, length and JSON; payloads start 64-byte aligned
 _MAX_HEADER = 4096  # far above any real header; bounds what garbage can make us read
 INDEX = np.dtype("<i4")
+EXTRA = np.dtype("<f8")
 POINTER = np.dtype("<i8")
 _CHUNK = 16 << 20  # hash and copy in 16 MiB pieces: fast, and no second 400 MB buffer
 # A temporary file untouched this long belongs to a crashed writer, not a running one.
@@ -75,12 +78,14 @@ class CacheLookup:
     escape : (n,) float32 or None, share of each patch's hemisphere open to sky, on a hit
     status : "hit", "miss" or "corrupt"
     warning : one line for the user (a discarded file, an unreadable cache), or None
+    extra : (n, k) float64 stored with sparse rows, or None
     """
 
     matrix: np.ndarray | None
     escape: np.ndarray | None
     status: str
     warning: str | None = None
+    extra: np.ndarray | None = None
 
 
 class _Corrupt(Exception):
@@ -152,21 +157,24 @@ class FormFactorCache:
             raise ValueError(f"cache key must be 64 lowercase hex digits, got {key!r}")
         return self.folder / (key + SUFFIX)
 
-    def load(self, key: str, patch_count: int, boundaries: list[tuple[int, int]] | None = None) -> CacheLookup:
-        """F and escape for key if a valid entry for patch_count patches exists.
+    def load(self, key: str, patch_count: int, boundaries: list[tuple[int, int]] | None = None,
+             columns: int | None = None, extra: int = 0) -> CacheLookup:
+        """F and escape for key if a valid entry for patch_count patches (rows) exists.
 
         Dense unless ``boundaries`` (the row blocks, in order) ask for a sparse entry,
-        which comes back as one ``SparseBlock`` per boundary. A corrupt entry (truncated,
+        which comes back as one ``SparseBlock`` per boundary, of ``columns`` columns
+        (patch_count if None) and ``extra`` float64 per row. A corrupt entry (truncated,
         bad magic, other format version or kind, wrong patch count, checksum mismatch) is
         removed so the next store can replace it.
         """
         path = self.path(key)
         kind = "dense" if boundaries is None else "sparse"
+        shape = (patch_count if columns is None else columns, extra)
         try:
             with open(path, "rb", buffering=0) as file:
                 opened = os.fstat(file.fileno())
                 try:
-                    header, payload = _read(file, key, patch_count, kind, keep=True)
+                    header, payload = _read(file, key, patch_count, kind, shape, keep=True)
                     problem = None
                 except _Corrupt as error:
                     problem = str(error)
@@ -175,17 +183,20 @@ class FormFactorCache:
         except OSError as error:
             return CacheLookup(None, None, "miss", f"could not read form-factor cache file {path}: "
                                f"{error.strerror or error}; the form factors will be recomputed")
+        rows_extra = None
         if problem is None:
             try:
-                matrix, escape = (_dense(payload, patch_count) if boundaries is None
-                                  else _sparse(payload, patch_count, header["entries"], boundaries))
+                if boundaries is None:
+                    matrix, escape = _dense(payload, patch_count)
+                else:
+                    matrix, escape, rows_extra = _sparse(payload, patch_count, header["entries"], shape, boundaries)
             except _Corrupt as error:
                 problem = str(error)
         if problem is not None:  # removed only now it is closed: Windows cannot unlink an open file
             return self._discard(path, opened, problem)
         with suppress(OSError):
             os.utime(path)  # last use, for LRU eviction
-        return CacheLookup(matrix, escape, "hit")
+        return CacheLookup(matrix, escape, "hit", extra=rows_extra)
 
     def store(self, key: str, matrix, escape: np.ndarray) -> Path:
         """Write dense F (n, n) and escape (n,) as float32 under key, atomically; return the path.
@@ -210,17 +221,22 @@ class FormFactorCache:
                 raise ValueError(f"form factors must be (n, n) and escape (n,), "
                                  f"got {matrix.shape} and {escape.shape}")
             matrix = [matrix]
-        return self._store(key, "dense", n, lambda file: _write_dense(file, key, matrix, escape))
+        return self._store(key, "dense", n, (n, 0), lambda file: _write_dense(file, key, matrix, escape))
 
-    def store_sparse(self, key: str, blocks, escape: np.ndarray) -> Path:
-        """Write sparse F, given as ``SparseBlock`` s in row order (streamed), and escape (n,)
-        under key, atomically, as :meth:`store` does."""
+    def store_sparse(self, key: str, blocks, escape: np.ndarray, columns: int | None = None,
+                     extra: np.ndarray | None = None) -> Path:
+        """Write sparse rows, given as ``SparseBlock`` s in row order (streamed), their escape
+        (n,) and optional ``extra`` (n, k) float64 under key, atomically, as :meth:`store` does."""
         escape = np.ascontiguousarray(escape, DTYPE)
-        return self._store(key, "sparse", len(escape), lambda file: _write_sparse(file, key, blocks, escape))
+        n = len(escape)
+        extra = np.zeros((n, 0)) if extra is None else np.ascontiguousarray(extra, EXTRA)
+        shape = (n if columns is None else columns, extra.shape[1])
+        return self._store(key, "sparse", n, shape,
+                           lambda file: _write_sparse(file, key, blocks, escape, shape[0], extra))
 
-    def _store(self, key: str, kind: str, n: int, write) -> Path:
+    def _store(self, key: str, kind: str, n: int, shape: tuple[int, int], write) -> Path:
         path = self.path(key)
-        if self._valid(path, key, n, kind):
+        if self._valid(path, key, n, kind, shape):
             with suppress(OSError):
                 os.utime(path)
             return path
@@ -237,7 +253,7 @@ class FormFactorCache:
             except OSError:
                 # Windows refuses to replace a file another process has open; if that
                 # file is already a valid entry, the store has nothing left to do.
-                if not self._valid(path, key, n, kind):
+                if not self._valid(path, key, n, kind, shape):
                     raise
                 os.unlink(temp)
             temp = None
@@ -274,10 +290,11 @@ class FormFactorCache:
         self._remove_stale_temps()
         return removed
 
-    def _valid(self, path: Path, key: str, patch_count: int, kind: str = "dense") -> bool:
+    def _valid(self, path: Path, key: str, patch_count: int, kind: str = "dense",
+               shape: tuple[int, int] | None = None) -> bool:
         try:
             with open(path, "rb", buffering=0) as file:
-                _read(file, key, patch_count, kind, keep=False)
+                _read(file, key, patch_count, kind, shape or (patch_count, 0), keep=False)
             return True
         except (OSError, _Corrupt):
             return False
@@ -333,9 +350,10 @@ class FormFactorCache:
                     os.unlink(temp)
 
 
-def _header(key: str, kind: str, n: int, entries: int, payload: int, checksum: str) -> bytes:
-    fields = {"format": FORMAT_VERSION, "key": key, "kind": kind, "patches": n, "entries": entries,
-              "payload_bytes": payload, "sha256": checksum}
+def _header(key: str, kind: str, n: int, shape: tuple[int, int], entries: int, payload: int,
+            checksum: str) -> bytes:
+    fields = {"format": FORMAT_VERSION, "key": key, "kind": kind, "patches": n, "columns": shape[0],
+              "extra": shape[1], "entries": entries, "payload_bytes": payload, "sha256": checksum}
     text = json.dumps(fields, sort_keys=True).encode()
     room = HEADER_BYTES - len(MAGIC) - 4
     if len(text) > room:
@@ -359,9 +377,9 @@ class _Payload:
             self.file.write(part[lo:lo + _CHUNK])
         self.bytes += len(part)
 
-    def finish(self, key: str, kind: str, n: int, entries: int) -> None:
+    def finish(self, key: str, kind: str, n: int, shape: tuple[int, int], entries: int) -> None:
         self.file.seek(0)
-        self.file.write(_header(key, kind, n, entries, self.bytes, self.digest.hexdigest()))
+        self.file.write(_header(key, kind, n, shape, entries, self.bytes, self.digest.hexdigest()))
 
 
 def _write_dense(file, key: str, row_blocks, escape: np.ndarray) -> None:
@@ -377,16 +395,16 @@ def _write_dense(file, key: str, row_blocks, escape: np.ndarray) -> None:
     if rows != n:
         raise ValueError(f"form factors must have {n} rows, got {rows}")
     payload.write(escape)
-    payload.finish(key, "dense", n, n * n)
+    payload.finish(key, "dense", n, (n, 0), n * n)
 
 
-def _write_sparse(file, key: str, blocks, escape: np.ndarray) -> None:
+def _write_sparse(file, key: str, blocks, escape: np.ndarray, columns: int, extra: np.ndarray) -> None:
     n = len(escape)
     payload = _Payload(file)
     pointers = [np.zeros(1, POINTER)]
     rows = 0
     for block in blocks:
-        if block.start != rows or block.size != n:
+        if block.start != rows or block.size != columns:
             raise ValueError(f"sparse blocks must cover rows 0..{n} in order, got {block.start}:{block.stop}")
         payload.write(np.asarray(block.indices, INDEX))
         payload.write(np.asarray(block.values, DTYPE))
@@ -397,16 +415,19 @@ def _write_sparse(file, key: str, blocks, escape: np.ndarray) -> None:
     indptr = np.concatenate(pointers)
     payload.write(indptr)
     payload.write(escape)
-    payload.finish(key, "sparse", n, int(indptr[-1]))
+    payload.write(extra)
+    payload.finish(key, "sparse", n, (columns, extra.shape[1]), int(indptr[-1]))
 
 
-def _payload_bytes(kind: str, n: int, entries: int) -> int:
+def _payload_bytes(kind: str, n: int, entries: int, extra: int) -> int:
     if kind == "dense":
         return DTYPE.itemsize * n * (n + 1)
-    return (INDEX.itemsize + DTYPE.itemsize) * entries + POINTER.itemsize * (n + 1) + DTYPE.itemsize * n
+    return ((INDEX.itemsize + DTYPE.itemsize) * entries + POINTER.itemsize * (n + 1) + DTYPE.itemsize * n
+            + EXTRA.itemsize * n * extra)
 
 
-def _read(file, key: str, patch_count: int, kind: str, keep: bool) -> tuple[dict, np.ndarray | None]:
+def _read(file, key: str, patch_count: int, kind: str, shape: tuple[int, int],
+          keep: bool) -> tuple[dict, np.ndarray | None]:
     """Check and read an entry from an unbuffered file; raise _Corrupt saying what is wrong.
 
     Returns the header and, with keep, the payload as one uint8 array (read straight into
@@ -431,7 +452,10 @@ def _read(file, key: str, patch_count: int, kind: str, keep: bool) -> tuple[dict
         raise _Corrupt(f"{n} patches, expected {patch_count}")
     if header.get("kind") != kind:
         raise _Corrupt(f"a {header.get('kind')} matrix, expected a {kind} one")
-    payload = _payload_bytes(kind, n, entries)
+    if [header.get("columns"), header.get("extra")] != list(shape):
+        raise _Corrupt(f"{header.get('columns')} columns and {header.get('extra')} extra values a row, "
+                       f"expected {shape[0]} and {shape[1]}")
+    payload = _payload_bytes(kind, n, entries, shape[1])
     if header.get("key") != key or header.get("payload_bytes") != payload:
         raise _Corrupt("header does not match the entry")
     size = os.fstat(file.fileno()).st_size
@@ -454,13 +478,16 @@ def _dense(payload: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return values[:n * n].reshape(n, n), values[n * n:]
 
 
-def _sparse(payload: np.ndarray, n: int, entries: int, boundaries: list[tuple[int, int]]):
-    """The entry's rows as one SparseBlock per boundary, and escape (views of the payload)."""
+def _sparse(payload: np.ndarray, n: int, entries: int, shape: tuple[int, int], boundaries: list[tuple[int, int]]):
+    """The entry's rows as one SparseBlock per boundary, escape and extra (views of the payload)."""
     from .sparse import SparseBlock
 
+    columns, width = shape
+    end = len(payload) - EXTRA.itemsize * n * width
     tail = POINTER.itemsize * (n + 1) + DTYPE.itemsize * n
-    indptr = payload[len(payload) - tail:len(payload) - DTYPE.itemsize * n].view(POINTER)
-    escape = payload[len(payload) - DTYPE.itemsize * n:].view(DTYPE)
+    indptr = payload[end - tail:end - DTYPE.itemsize * n].view(POINTER)
+    escape = payload[end - DTYPE.itemsize * n:end].view(DTYPE)
+    extra = payload[end:].view(EXTRA).reshape(n, width)
     if indptr[0] != 0 or indptr[-1] != entries or np.any(np.diff(indptr) < 0):
         raise _Corrupt("row pointers do not match the entries")
     if not boundaries or boundaries[0][0] != 0 or boundaries[-1][1] != n:
@@ -472,10 +499,11 @@ def _sparse(payload: np.ndarray, n: int, entries: int, boundaries: list[tuple[in
         offset += INDEX.itemsize * count
         values = payload[offset:offset + DTYPE.itemsize * count].view(DTYPE)
         offset += DTYPE.itemsize * count
-        if count and (indices.min() < 0 or indices.max() >= n):
+        if count and (indices.min() < 0 or indices.max() >= columns):
             raise _Corrupt("a column index is out of range")
-        blocks.append(SparseBlock(lo, hi, n, indptr[lo:hi + 1] - indptr[lo], indices, values, escape[lo:hi], 0))
-    return blocks, escape
+        blocks.append(SparseBlock(lo, hi, columns, indptr[lo:hi + 1] - indptr[lo], indices, values,
+                                  escape[lo:hi], 0))
+    return blocks, escape, extra
 
 
 def _read_exact(file, buffer):

@@ -11,30 +11,96 @@ display mesh: noise and blotches of the patches average out over the rays.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from . import sparse
 from .geometry import PatchGeometry
 from .lighting import DirectLights
 from .patches import Patches
 from .sampling import cosine_directions, job_rng, shuffled_strata
+from .sparse import SparseBlock
 
 # Nodes are moved this share of the way towards the centre of their patches before
 # gathering: a node on a contact edge (a wall's foot, a box on the floor) would otherwise
 # cast half its rays from inside the other surface.
 INSET = 0.02
+# A node that sees the back of surfaces with more than this share of its rays is buried
+# inside other geometry (a rail's corner inside a chair post); it gathers again from
+# INNER of the way towards its patches' centre, as Lightmass drops texels inside geometry.
+BURIED = 0.5
+INNER = 0.5
 # Rays of one gather job: ~0.2 s here, as a form-factor job.
 JOB_RAYS = 1 << 18
 
 
-def node_frames(patches: Patches) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Where and which way each shading node gathers, and the patch it belongs to most.
+@dataclass(frozen=True)
+class NodeFrames:
+    """Where and which way each shading node gathers.
 
-    Returns
-    -------
+    Attributes
+    ----------
     points : (q, 3) float64, nodes moved INSET towards their patches' area-weighted centre
+    inner : (q, 3) float64, the same moved INNER of the way (for buried nodes)
     normals : (q, 3) float64, unit, the area-weighted mean of the patches' normals
     patch : (q,) int64, the largest patch at the node (how far rays must start off it)
     """
+
+    points: np.ndarray
+    inner: np.ndarray
+    normals: np.ndarray
+    patch: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+@dataclass(frozen=True)
+class GatherRows:
+    """What the gather of nodes ``start:stop`` found, independent of the light it carries.
+
+    Attributes
+    ----------
+    rows : SparseBlock (r, p): share of each node's rays landing on each patch, and escaping
+    points : (r, 3) float64, where each node gathered (moved off buried spots)
+    """
+
+    rows: SparseBlock
+    points: np.ndarray
+
+    start = property(lambda self: self.rows.start)
+    stop = property(lambda self: self.rows.stop)
+    escape = property(lambda self: self.rows.escape)
+    rays = property(lambda self: self.rows.rays)
+    nbytes = property(lambda self: self.rows.nbytes + self.points.nbytes)
+
+    def product(self, vectors: np.ndarray) -> np.ndarray:
+        return self.rows.product(vectors)
+
+
+@dataclass
+class GatherMap:
+    """The final gather of a bake, kept for re-solves: what it needs besides the light.
+
+    Attributes
+    ----------
+    frames : the nodes' frames
+    matrix : BlockMatrix over nodes of GatherRows, held by the runner
+    points : (q, 3) float64, where each node gathered
+    escape : (q,) float32, share of each node's rays reaching the sky
+    rays : rays per node
+    """
+
+    frames: NodeFrames
+    matrix: object
+    points: np.ndarray
+    escape: np.ndarray
+    rays: int
+
+
+def node_frames(patches: Patches) -> NodeFrames:
+    """The gathering frame of every shading node of the patches."""
     q = len(patches.node_positions)
     slots = np.ones(patches.nodes.shape, bool)
     slots[patches.is_triangle, 3] = False
@@ -45,13 +111,13 @@ def node_frames(patches: Patches) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     centre = np.stack([np.bincount(node, weight * patches.centres[owner, k], minlength=q) for k in range(3)], 1)
     normal = np.stack([np.bincount(node, weight * patches.normals[owner, k], minlength=q) for k in range(3)], 1)
     length = np.linalg.norm(normal, axis=1, keepdims=True)
-    normals = normal / np.where(length > 0, length, 1)
-    points = patches.node_positions + INSET * (centre / total[:, None] - patches.node_positions)
+    towards = centre / total[:, None] - patches.node_positions
     largest = np.lexsort((-weight, node))                      # by node, largest patch first
     first = np.unique(node[largest], return_index=True)[1]
     patch = np.zeros(q, np.int64)
     patch[node[largest][first]] = owner[largest][first]
-    return points, normals, patch
+    return NodeFrames(patches.node_positions + INSET * towards, patches.node_positions + INNER * towards,
+                      normal / np.where(length > 0, length, 1), patch)
 
 
 def node_blocks(node_count: int, rays: int) -> list[tuple[int, int]]:
@@ -60,44 +126,91 @@ def node_blocks(node_count: int, rays: int) -> list[tuple[int, int]]:
     return [(lo, min(lo + step, node_count)) for lo in range(0, node_count, step)]
 
 
-def gather_block(geometry: PatchGeometry, lights: DirectLights, exitance: np.ndarray,
-                 points: np.ndarray, normals: np.ndarray, patch: np.ndarray,
-                 start: int, stop: int, rays: int, seed: int) -> np.ndarray:
-    """Job: irradiance H at nodes ``start:stop``, (r, 3) float64.
+def gather_block(geometry: PatchGeometry, frames: NodeFrames, start: int, stop: int, rays: int,
+                 seed: int) -> GatherRows:
+    """Job: which patches the cosine-weighted rays of nodes ``start:stop`` land on, sparse.
 
-    Parameters
-    ----------
-    exitance : (p, 3) float64, light leaving each patch that lights others *except*
-        what ``lights`` already gives exactly (so an exactly integrated emitter adds
-        only what it reflects)
-    points, normals, patch : from :func:`node_frames` (all nodes)
-    rays : cosine-weighted rays per node (rounded down to a square)
+    A pure function of its inputs (random stream keyed by the nodes). A buried node casts
+    its rays once more from its inner point, with the stream's next numbers.
     """
     rng = job_rng(seed, start, stop, 3)
-    where = slice(start, stop)
-    lift = geometry.lift(patch[where])
+    before = geometry.tracer.rays_cast
     per_axis = max(1, int(round(np.sqrt(rays))))
-    count = per_axis * per_axis
-    r = stop - start
-    direct = lights.irradiance(geometry, points[where], normals[where], lift, rng)
-    origins = np.repeat(points[where] + lift[:, None] * normals[where], count, axis=0)
-    directions = cosine_directions(normals[where][:, None], shuffled_strata(r, per_axis, rng)).reshape(-1, 3)
+    nodes = np.arange(start, stop)
+    points = frames.points[nodes].copy()
+    landed, escaped, back = _cast(geometry, points, frames.normals[nodes], frames.patch[nodes], per_axis, rng)
+    buried = np.flatnonzero(back.mean(axis=1) > BURIED)
+    if len(buried):
+        points[buried] = frames.inner[nodes[buried]]
+        again = _cast(geometry, points[buried], frames.normals[nodes[buried]], frames.patch[nodes[buried]],
+                      per_axis, rng)
+        landed[buried], escaped[buried] = again[0], again[1]
+    rows = sparse.tally(landed, len(geometry.patches), escaped, geometry.tracer.rays_cast - before, start)
+    return GatherRows(rows, points)
+
+
+def _cast(geometry, points, normals, patch, per_axis, rng):
+    """Rays from points: the patch each lands on (r, m), whether it escaped, whether it
+    hit the back of a face."""
+    r, count = len(points), per_axis * per_axis
+    origins = np.repeat(points + geometry.lift(patch)[:, None] * normals, count, axis=0)
+    directions = cosine_directions(normals[:, None], shuffled_strata(r, per_axis, rng)).reshape(-1, 3)
     hits = geometry.tracer.first_hits(origins, directions)
     landed = geometry.hit_patches(directions, hits)
-    arriving = np.where((landed >= 0)[:, None], exitance[np.maximum(landed, 0)], 0.0)
-    arriving[hits < 0] = np.pi * np.asarray(lights.sky)
-    return direct + arriving.reshape(r, count, 3).mean(axis=1)
+    front = geometry.triangle_patch[np.maximum(hits, 0)]
+    back = (hits >= 0) & (np.einsum("kd,kd->k", directions, geometry.patches.normals[front]) > 0)
+    return landed.reshape(r, count), (hits < 0).reshape(r, count), back.reshape(r, count)
 
 
-def gather(geometry: PatchGeometry, lights: DirectLights, exitance: np.ndarray, rays: int,
-           seed: int = 0, run=None, progress=None) -> np.ndarray:
-    """Irradiance H at every shading node, (q, 3) float64, as node-block jobs."""
+def node_direct(geometry: PatchGeometry, lights: DirectLights, points: np.ndarray, frames: NodeFrames,
+                start: int, stop: int, seed: int) -> np.ndarray:
+    """Job: irradiance from lamps, area lights and exactly integrated emitters at nodes
+    ``start:stop``, gathered at ``points`` (r, 3); (r, 3) float64."""
+    where = slice(start, stop)
+    return lights.irradiance(geometry, points, frames.normals[where], geometry.lift(frames.patch[where]),
+                             job_rng(seed, start, stop, 4))
+
+
+def gather_matrix(geometry: PatchGeometry, frames: NodeFrames, rays: int, seed: int = 0, run=None,
+                  progress=None):
+    """The gather's rows for every node as jobs, kept where they ran (a BlockMatrix over nodes)."""
+    from .bake import run_here
+    from .matrix import BlockMatrix
+
+    run = run or run_here
+    jobs = [(geometry, frames, lo, hi, rays, seed) for lo, hi in node_blocks(len(frames), rays)]
+    tick = None if progress is None else (lambda done: progress("gather", done, len(jobs)))
+    return BlockMatrix(run, run.keep(gather_block, jobs, tick), len(frames))
+
+
+def gathered_points(matrix) -> np.ndarray:
+    """Where each node of a gather matrix gathered, (q, 3), fetched without the rows."""
+    from .matrix import block_points
+
+    points = np.zeros((matrix.size, 3))
+    for start, stop, part in matrix.run(block_points, [(h,) for h in matrix.handles]):
+        points[start:stop] = part
+    return points
+
+
+def direct(geometry: PatchGeometry, lights: DirectLights, found: GatherMap, seed: int = 0,
+           run=None) -> np.ndarray:
+    """Irradiance from ``lights`` at the points every node gathered from, (q, 3), as jobs."""
     from .bake import run_here
 
     run = run or run_here
-    points, normals, patch = node_frames(geometry.patches)
-    blocks = node_blocks(len(points), rays)
-    jobs = [(geometry, lights, exitance, points, normals, patch, lo, hi, rays, seed) for lo, hi in blocks]
-    tick = None if progress is None else (lambda done: progress("gather", done, len(jobs)))
-    parts = run(gather_block, jobs, tick)
+    jobs = [(geometry, lights, found.points[lo:hi], found.frames, lo, hi, seed)
+            for lo, hi in node_blocks(len(found.frames), found.rays)]
+    parts = run(node_direct, jobs)
     return np.concatenate(parts) if parts else np.zeros((0, 3))
+
+
+def irradiance(found: GatherMap, direct_light: np.ndarray, exitance: np.ndarray, sky: np.ndarray) -> np.ndarray:
+    """Irradiance H at every node, (q, 3): its exact direct light, plus the gathered
+    bounce G·exitance and the sky through the rays that escaped.
+
+    ``exitance`` (p, 3) is the light leaving each patch *except* what the direct light
+    gives exactly (an exactly integrated emitter adds only what it reflects).
+    """
+    sky_light = np.pi * found.escape[:, None].astype(np.float64) * np.asarray(sky)[None, :]
+    return direct_light + found.matrix.product(exitance) + sky_light

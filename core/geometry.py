@@ -29,6 +29,13 @@ class PatchGeometry:
         bulge = np.einsum("pd,pd->p", (c[:, 1] + c[:, 3] - c[:, 0] - c[:, 2]) / 4, patches.normals)
         self.warp = np.where(patches.is_triangle, 0.0, np.abs(bulge))
 
+    def recoloured(self, patches: Patches) -> PatchGeometry:
+        """The same geometry with other patch materials (same corners): shares the Embree scene."""
+        twin = object.__new__(PatchGeometry)
+        twin.__dict__.update(self.__dict__)
+        twin.patches = patches
+        return twin
+
     def __getstate__(self):
         state = self.__dict__.copy()
         state["_tracer"] = None

@@ -209,12 +209,26 @@ class DirectLights:
     lamps, area : the scene's lamps and area lights
     faces : emissive faces integrated exactly (empty when they are left to the form factors)
     sky : (3,) float64, sky radiance
+    shadow_rays : rays from each point to each area light and emissive face (a square);
+        more where a penumbra is shown than on patches
     """
 
     lamps: Lamps
     area: AreaEmitters
     faces: AreaEmitters
     sky: np.ndarray
+    shadow_rays: int = 4
+
+    def fingerprint(self) -> str:
+        """A digest of everything these lights are: equal digests give equal light."""
+        import hashlib
+
+        digest = hashlib.sha256(str(self.shadow_rays).encode())
+        for value in (*vars(self.lamps).values(), *vars(self.area).values(), *vars(self.faces).values(), self.sky):
+            array = np.asarray(value if value is not None else [])
+            digest.update(repr((array.dtype.str, array.shape)).encode())
+            digest.update(array.astype(str).tobytes() if array.dtype == object else np.ascontiguousarray(array).tobytes())
+        return digest.hexdigest()
 
     def irradiance(self, geometry: PatchGeometry, points: np.ndarray, normals: np.ndarray,
                    lift: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -223,9 +237,9 @@ class DirectLights:
         if len(self.lamps):
             total += lamp_irradiance(self.lamps, points, normals, geometry, lift)
         if len(self.area):
-            total += area_irradiance(self.area, points, normals, rng, geometry, lift=lift)
+            total += area_irradiance(self.area, points, normals, rng, geometry, self.shadow_rays, lift)
         if len(self.faces):
-            total += area_irradiance(self.faces, points, normals, rng, geometry, lift=lift,
+            total += area_irradiance(self.faces, points, normals, rng, geometry, self.shadow_rays, lift,
                                      target_lift=geometry.tracer.epsilon)
         return total
 

@@ -35,6 +35,11 @@ def block_product(vectors: np.ndarray, *blocks) -> list[np.ndarray]:
     return [block.product(vectors) for block in blocks]
 
 
+def block_points(block) -> tuple[int, int, np.ndarray]:
+    """Job: where a gather block's nodes gathered: rows and points (r, 3)."""
+    return block.start, block.stop, block.points
+
+
 def block_summary(block: FormFactorBlock) -> tuple[int, int, np.ndarray, int]:
     """Job: what the client needs of a block without its matrix: rows, escape, rays."""
     return block.start, block.stop, block.escape, block.rays

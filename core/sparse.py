@@ -76,31 +76,35 @@ def compute_block(geometry: PatchGeometry, start: int, stop: int,
     rng = job_rng(settings.seed, start, stop, 7)
     before = geometry.tracer.rays_cast
     per_axis = max(1, int(round(np.sqrt(settings.rays))))
-    count = per_axis * per_axis
     rows = np.arange(start, stop)
-    chunk_rows = max(1, RAY_CHUNK // count)
-    indptr = [np.zeros(1, np.int64)]
-    indices, values, escape = [], [], []
+    chunk_rows = max(1, RAY_CHUNK // (per_axis * per_axis))
+    landed, escaped = [], []
     for lo in range(0, len(rows), chunk_rows):
         part = rows[lo:lo + chunk_rows]
         origins, directions = hemisphere_rays(geometry, part, per_axis, rng)
         hits = geometry.tracer.first_hits(origins, directions)
-        landed = geometry.hit_patches(directions, hits)
-        local = np.repeat(np.arange(len(part)), count)
-        on = landed >= 0
-        keys, tally = np.unique(local[on] * n + landed[on], return_counts=True)
-        per_row = np.bincount(keys // n, minlength=len(part))
-        indptr.append(indptr[-1][-1] + np.cumsum(per_row))
-        indices.append((keys % n).astype(np.int32))
-        values.append((tally / count).astype(np.float32))
-        escape.append(np.bincount(local[hits < 0], minlength=len(part)) / count)
-    return SparseBlock(start, stop, n, np.concatenate(indptr), _join(indices, np.int32),
-                       _join(values, np.float32), np.concatenate(escape).astype(np.float32),
-                       geometry.tracer.rays_cast - before)
+        landed.append(geometry.hit_patches(directions, hits).reshape(len(part), -1))
+        escaped.append((hits < 0).reshape(len(part), -1))
+    return tally(np.concatenate(landed), n, np.concatenate(escaped), geometry.tracer.rays_cast - before, start)
 
 
-def _join(parts: list, dtype) -> np.ndarray:
-    return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
+def tally(landed: np.ndarray, columns: int, escaped: np.ndarray, rays: int, start: int) -> SparseBlock:
+    """Rows from where each row's rays landed: F[i, j] = share of i's rays landing on j.
+
+    Parameters
+    ----------
+    landed : (r, m) int64, the patch each of a row's m rays landed on, -1 for none
+    escaped : (r, m) bool, the rays that reached the sky
+    """
+    r, m = landed.shape
+    local = np.repeat(np.arange(r), m)
+    flat = landed.reshape(-1)
+    on = flat >= 0
+    keys, counts = np.unique(local[on] * columns + flat[on], return_counts=True)
+    indptr = np.zeros(r + 1, np.int64)
+    indptr[1:] = np.cumsum(np.bincount(keys // columns, minlength=r))
+    return SparseBlock(start, start + r, columns, indptr, (keys % columns).astype(np.int32),
+                       (counts / m).astype(np.float32), escaped.mean(axis=1).astype(np.float32), rays)
 
 
 def estimated_bytes(patch_count: int, settings: FormFactorSettings) -> int:

@@ -4,7 +4,7 @@ of a dense solution by contour integrals."""
 import numpy as np
 import pytest
 
-from goral.core import gather
+from goral.core import gather, samples
 from goral.core.bake import BakeSettings, bake
 from goral.core.formfactors import FormFactorSettings, point_to_polygons
 from goral.core.geometry import PatchGeometry
@@ -23,9 +23,12 @@ def test_a_lamp_over_a_plane_follows_the_inverse_square_cosine_law_at_every_node
     patches = subdivide(check(plane), 0.5)
     geometry = PatchGeometry(patches)
     lights = DirectLights(plane.lamps, AreaEmitters.none(), AreaEmitters.none(), np.zeros(3))
-    irradiance = gather.gather(geometry, lights, np.zeros((len(patches), 3)), rays=16)
-    points, normals, _ = gather.node_frames(patches)
-    offset = np.array([0.3, -0.2, 1.5]) - points
+    frames = gather.node_frames(patches)
+    matrix = gather.gather_matrix(geometry, frames, rays=16)
+    found = gather.GatherMap(frames, matrix, gather.gathered_points(matrix), matrix.summaries()[0], 16)
+    irradiance = gather.irradiance(found, gather.direct(geometry, lights, found), np.zeros((len(patches), 3)),
+                                   np.zeros(3))
+    offset = np.array([0.3, -0.2, 1.5]) - found.points
     distance = np.linalg.norm(offset, axis=1)
     by_hand = 100.0 / (4 * np.pi) * offset[:, 2] / distance ** 3    # I·cosθ / d²
     assert irradiance[:, 0] == pytest.approx(by_hand, rel=1e-9)
@@ -33,6 +36,8 @@ def test_a_lamp_over_a_plane_follows_the_inverse_square_cosine_law_at_every_node
 
 @pytest.mark.parametrize("method", ["dense", "sparse"])
 def test_furnace_corners_show_emission_over_one_minus_rho(method):
+    """Every node gathers the whole box: direct light from the walls, exactly, and their
+    reflection through the rays."""
     result = bake(furnace_box(rho=0.7, emission=1.5),
                   BakeSettings(patch_size=0.25, method=method, tolerance=1e-9, gather_rays=64))
     assert np.allclose(result.corner_radiance, 1.5 / (1 - 0.7), rtol=1e-2)
@@ -65,7 +70,8 @@ def exact_gather(geometry: PatchGeometry, exitance: np.ndarray, points: np.ndarr
 def test_the_gather_of_a_dense_solution_agrees_with_its_exact_gather():
     result = bake(cornell_box(), BakeSettings(patch_size=0.1, form_factors=FormFactorSettings(samples=2)))
     geometry = result.geometry
-    points, normals, patch = gather.node_frames(result.patches)
+    frames = gather.node_frames(result.patches)
+    points, normals, patch = frames.points, frames.normals, frames.patch
     # Nodes clear of other surfaces: near a contact the segments of the exact gather graze
     # the floor's float32 triangles and its visibility is the less reliable of the two.
     face = result.patches.face
@@ -74,14 +80,40 @@ def test_the_gather_of_a_dense_solution_agrees_with_its_exact_gather():
     clear = np.flatnonzero(np.where(other, distance, np.inf).min(axis=1) > 0.1)
     chosen = np.sort(np.random.default_rng(3).choice(clear, 40, replace=False))
     # the lamp of the box integrated exactly, as bakes do; rays gather the rest
-    lamp = DirectLights(Lamps.none(), AreaEmitters.none(), face_emitters(result.checked), np.zeros(3))
+    lamp = DirectLights(Lamps.none(), AreaEmitters.none(), face_emitters(result.checked), np.zeros(3), 64)
     B = result.solution.radiosity
     rest = B - np.pi * result.patches.emission
-    sampled = np.concatenate([gather.gather_block(geometry, lamp, rest, points, normals, patch, i, i + 1, 4096, 0)
-                              for i in chosen])
-    exact = exact_gather(geometry, B, points[chosen], normals[chosen], geometry.lift(patch[chosen]),
+
+    blocks = [gather.gather_block(geometry, frames, i, i + 1, 4096, 0) for i in chosen]
+    sampled = np.concatenate([rows.product(rest) + gather.node_direct(geometry, lamp, rows.points, frames, i, i + 1, 0)
+                              for i, rows in zip(chosen, blocks)])
+    used = np.concatenate([rows.points for rows in blocks])   # a node over the lamp's back moves
+    exact = exact_gather(geometry, B, used, normals[chosen], geometry.lift(patch[chosen]),
                          face[patch[chosen]])
     # 4096 stratified rays against 16 visibility rays per patch: a per cent and a half on
     # average; single bands of single points differ by up to ~18 % (both sides are noisy)
     assert np.abs(sampled - exact).sum() / exact.sum() < 0.015
     assert np.all(np.abs(sampled - exact) <= 0.25 * exact + 0.02 * exact.mean())
+
+
+def test_a_node_buried_in_another_object_gathers_from_inside_its_own_patches():
+    """A plank's corners inside a post (as modelled furniture has them) see the post's
+    inside; they gather again from further inside the plank instead of going black."""
+    floor = [[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]]
+    plank = [[-0.5, 0, 0.5], [0.5, 0, 0.5], [0.5, 0, 1.0], [-0.5, 0, 1.0]]   # facing -y
+    post = samples._block_faces(np.array([[0.4, -0.1, 1.2], [0.6, -0.1, 1.2], [0.6, 0.1, 1.2], [0.4, 0.1, 1.2]]))
+    scene = Scene.from_polygons([np.array(floor, float), np.array(plank, float)] + post, rho=(0.5,) * 3,
+                                two_sided=False, sky=np.ones(3))
+    patches = subdivide(check(scene), 2.0)                       # the plank is one patch
+    geometry = PatchGeometry(patches)
+    frames = gather.node_frames(patches)
+    plank_patch = np.flatnonzero(patches.face == 1)[0]
+    corner = patches.nodes[plank_patch]
+    inside = [n for n in corner if patches.node_positions[n, 0] > 0.45]
+    rows = gather.gather_block(geometry, frames, 0, len(frames), 64, 0)
+    for node in inside:
+        assert np.allclose(rows.points[node], frames.inner[node])    # moved off the buried spot
+        assert rows.escape[node] > 0.3                                # and it sees the sky again
+    outside = [n for n in corner if patches.node_positions[n, 0] < -0.45]
+    for node in outside:
+        assert np.allclose(rows.points[node], frames.points[node])

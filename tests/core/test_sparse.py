@@ -1,5 +1,7 @@
 """The sparse method against the dense oracle, the furnace's closed form and its own error rate."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ from goral.core.geometry import PatchGeometry
 from goral.core.methods import estimate, plan
 from goral.core.patches import subdivide
 from goral.core.samples import cornell_box, furnace_box
-from goral.core.scene import check
+from goral.core.scene import Lamps, check
 
 
 def sparse_settings(rays: int, seed: int = 0, patch_size: float = 0.1) -> BakeSettings:
@@ -123,3 +125,38 @@ def test_the_sparse_method_refuses_a_solver_it_cannot_use():
 def test_unknown_method_names_the_valid_ones():
     with pytest.raises(SceneError, match="auto, dense, sparse"):
         bake(cornell_box(), BakeSettings(patch_size=0.2, method="hierarchical"))
+
+
+def test_a_re_solve_after_a_colour_change_reuses_f_and_the_gather_and_gives_a_fresh_bakes_bits():
+    settings = BakeSettings(patch_size=0.1, method="sparse", gather_rays=16,
+                            form_factors=FormFactorSettings(rays=64))
+    first = bake(cornell_box(), settings)
+    scene = cornell_box()
+    recoloured = dataclasses.replace(scene, rho=scene.rho[:, ::-1].copy(),
+                                     emission=2 * scene.emission)       # other paints, a brighter lamp
+    again = bake(recoloured, settings, reuse=first)
+    fresh = bake(recoloured, settings)
+    assert again.cache_status == "reused" and again.matrix is first.matrix and again.gather is first.gather
+    assert np.array_equal(again.solution.radiosity, fresh.solution.radiosity)
+    assert np.array_equal(again.corner_radiance, fresh.corner_radiance)
+    assert not np.allclose(again.corner_radiance, first.corner_radiance)
+
+
+def test_moved_geometry_is_not_re_solved_from_an_earlier_bake():
+    settings = BakeSettings(patch_size=0.1, method="sparse", form_factors=FormFactorSettings(rays=16))
+    first = bake(cornell_box(), settings)
+    scene = cornell_box()
+    moved = dataclasses.replace(scene, vertices=scene.vertices * 1.01)
+    assert bake(moved, settings, reuse=first).cache_status == "off"
+
+
+def test_a_re_solve_after_a_lamp_change_casts_new_shadow_rays():
+    settings = BakeSettings(patch_size=0.1, method="sparse", gather_rays=16,
+                            form_factors=FormFactorSettings(rays=16))
+    lamp = Lamps.make([{"kind": "point", "position": (-0.28, 0.28, 0.4), "power": (20.0,) * 3}])
+    first = bake(dataclasses.replace(cornell_box(), lamps=lamp), settings)
+    brighter = Lamps.make([{"kind": "point", "position": (-0.28, 0.28, 0.4), "power": (40.0,) * 3}])
+    again = bake(dataclasses.replace(cornell_box(), lamps=brighter), settings, reuse=first)
+    fresh = bake(dataclasses.replace(cornell_box(), lamps=brighter), settings)
+    assert again.lights_key != first.lights_key and again.cache_status == "reused"
+    assert np.array_equal(again.corner_radiance, fresh.corner_radiance)

@@ -84,6 +84,7 @@ def test_changing_only_colours_reuses_the_form_factors(tmp_path, furnace):
     assert second.returncode == 0, second.stderr
     a, b = blends.report(tmp_path / "a.json"), blends.report(tmp_path / "b.json")
     assert a["form_factor_cache"] == "miss" and b["form_factor_cache"] == "hit"
+    assert a["gather_cache"] == "miss" and b["gather_cache"] == "hit"
     assert b["stages"]["form_factors"] == 0.0 and b["rays"] < a["rays"]
     expected = 2.0 / (1 - np.array([0.7, 0.6, 0.5]))         # the furnace again, recoloured
     assert b["objects"]["Furnace"]["mean_radiance"] == pytest.approx(expected, rel=1e-2)
@@ -92,13 +93,16 @@ def test_changing_only_colours_reuses_the_form_factors(tmp_path, furnace):
 def test_a_corrupt_cache_file_is_named_and_recomputed(tmp_path, furnace):
     cache = tmp_path / "cache"
     assert blends.bake(furnace, "--patch-size", "0.5", "--cache", cache).returncode == 0
-    entry = next(cache.glob("*.goralff"))
-    entry.write_bytes(entry.read_bytes()[:-100])
+    entries = sorted(cache.glob("*.goralff"))
+    assert len(entries) == 2                                  # F and the final gather's rows
+    for entry in entries:
+        entry.write_bytes(entry.read_bytes()[:-100])
     done = blends.bake(furnace, "--patch-size", "0.5", "--cache", cache, "--report", tmp_path / "r.json")
     assert done.returncode == 0, done.stderr
     warnings = [line for line in done.stderr.splitlines() if line.startswith("goral: warning:")]
-    assert len(warnings) == 1 and entry.name in warnings[0]
-    assert blends.report(tmp_path / "r.json")["form_factor_cache"] == "miss"   # recomputed
+    assert len(warnings) == 2 and all(any(e.name in w for w in warnings) for e in entries)
+    report = blends.report(tmp_path / "r.json")
+    assert report["form_factor_cache"] == report["gather_cache"] == "miss"   # recomputed
 
 
 def unlit(tmp_path):
@@ -284,9 +288,9 @@ def test_cache_command_shows_and_clears(tmp_path, furnace):
     run = lambda *a: subprocess.run([sys.executable, "-m", "goral", "cache", *a, "--cache", str(cache)],
                                     capture_output=True, text=True)
     info = run("--info")
-    assert info.returncode == 0 and "entries: 1" in info.stdout and str(cache) in info.stdout
+    assert info.returncode == 0 and "entries: 2" in info.stdout and str(cache) in info.stdout  # F, gather
     cleared = run("--clear")
-    assert cleared.returncode == 0 and "removed 1" in cleared.stdout
+    assert cleared.returncode == 0 and "removed 2" in cleared.stdout
     assert "entries: 0" in run("--info").stdout
 
 
