@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from . import formfactors, gather, lighting, methods, shading, solvers, sparse
 from .cache import FormFactorCache, cache_key
@@ -22,23 +25,37 @@ Progress = Callable[[str, int, int], None]
 
 
 class Here:
-    """The job interface every runner offers, running jobs in this process, in order.
+    """The job interface every runner offers, running jobs in this process on a few threads.
 
     ``run(function, jobs, on_done)`` returns results in job order, calling on_done(count
     finished) as jobs end; ``keep`` returns handles to results left where the jobs ran
     (here: the results), ``groups`` says which handles live together (so one job can
     take each group), ``fetch`` brings kept results back, ``release`` lets them go.
     The farm's runner offers the same on Dask workers.
+
+    Jobs are pure functions, so running them on threads (Embree and numpy release the GIL)
+    changes no bit; BLAS is held to one thread meanwhile, as on every worker.
     """
+
+    def __init__(self, threads: int | None = None):
+        self.threads = threads
 
     def __call__(self, function: Callable, jobs: Sequence[tuple],
                  on_done: Callable[[int], None] | None = None) -> list:
-        results = []
-        for done, arguments in enumerate(jobs, 1):
-            results.append(function(*arguments))
-            if on_done is not None:
-                on_done(done)
-        return results
+        threads = min(self.threads or usable_cores(), len(jobs))
+        if threads <= 1:
+            results = []
+            for done, arguments in enumerate(jobs, 1):
+                results.append(function(*arguments))
+                if on_done is not None:
+                    on_done(done)
+            return results
+        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(threads) as pool:
+            futures = [pool.submit(function, *arguments) for arguments in jobs]
+            for done, _ in enumerate(as_completed(futures), 1):
+                if on_done is not None:
+                    on_done(done)
+            return [future.result() for future in futures]
 
     keep = __call__
 
@@ -51,6 +68,14 @@ class Here:
 
     def release(self, handles: Sequence) -> None:
         pass
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity), not all the machine has."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
 
 
 run_here = Here()
@@ -105,7 +130,8 @@ class Bake:
     node_radiance : (q, 3) radiance B/π averaged at shading nodes
     node_irradiance : (q, 3) H/π averaged at shading nodes (lighting without albedo)
     corner_radiance, corner_irradiance : (c, 3) the same at the scene's corners, front side
-    seconds : per stage; rays : all rays cast
+    seconds : per stage; rays : all rays cast (those of direct light only when it ran in
+        this process)
     cache_status : "hit", "miss" or "off" for the form-factor cache, "reused" for F taken
         from an earlier bake
     method : the light-transport method that ran ("dense" or "sparse")
@@ -250,18 +276,19 @@ def cached_gather(geometry: PatchGeometry, settings: BakeSettings, cache: FormFa
             warnings.append(found.warning)
         if found.status == "hit":
             blocks = [gather.GatherRows(rows, found.extra[rows.start:rows.stop]) for rows in found.matrix]
-            return gather.GatherMap(frames, BlockMatrix(run_here, blocks, q), found.extra, found.escape, rays), "hit"
+            return gather.GatherMap(frames, BlockMatrix(run_here, blocks, q), found.extra, found.escape, rays,
+                                    0), "hit"
     matrix = gather.gather_matrix(geometry, frames, rays, settings.form_factors.seed, run, progress)
-    escape, _ = matrix.summaries()
+    escape, cast = matrix.summaries()
     points = gather.gathered_points(matrix)
     if cache is None:
-        return gather.GatherMap(frames, matrix, points, escape, rays), "off"
+        return gather.GatherMap(frames, matrix, points, escape, rays, cast), "off"
     try:
         cache.store_sparse(key, (block.rows for block in matrix.blocks()), escape, columns=len(patches),
                            extra=points)
     except CacheError as error:
         warnings.append(str(error))
-    return gather.GatherMap(frames, matrix, points, escape, rays), "miss"
+    return gather.GatherMap(frames, matrix, points, escape, rays, cast), "miss"
 
 
 def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner = run_here,
@@ -314,7 +341,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     seconds["form_factors"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    before = geometry.tracer.rays_cast
+    before = geometry.tracer.all_rays
     patch_lights = lighting.DirectLights(scene.lamps, scene.area_emitters,
                                          exact_faces if faces_direct else AreaEmitters.none(), scene.sky)
     lights_key = patch_lights.fingerprint()
@@ -322,7 +349,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     # keeps it; one after a lamp change casts its shadow rays again.
     same_lights = same and reuse.lights_key == lights_key
     direct = reuse.direct if same_lights else _direct(geometry, patch_lights, escape, settings, run)
-    rays += geometry.tracer.rays_cast - before
+    rays += geometry.tracer.all_rays - before
     own = np.pi * patches.emission  # what emitters give by themselves
     transported = faces_direct and faces is not None
     reflected = patches.rho * direct
@@ -350,8 +377,11 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         else:
             display_lights = lighting.DirectLights(scene.lamps, scene.area_emitters, exact_faces, scene.sky,
                                                    display_shadow_rays(settings.gather_rays))
+            before = geometry.tracer.all_rays
             node_direct = gather.direct(geometry, display_lights, found, settings.form_factors.seed, run)
+            rays += geometry.tracer.all_rays - before
         node_irradiance = gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi
+        rays += found.rays_cast if gather_status != "reused" else 0
         node_radiance = (shading.node_values(patches, patches.rho) * node_irradiance
                          + shading.node_values(patches, patches.emission))
     else:

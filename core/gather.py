@@ -90,6 +90,7 @@ class GatherMap:
     points : (q, 3) float64, where each node gathered
     escape : (q,) float32, share of each node's rays reaching the sky
     rays : rays per node
+    rays_cast : rays cast to make the rows (0 when they came from the cache)
     """
 
     frames: NodeFrames
@@ -97,6 +98,7 @@ class GatherMap:
     points: np.ndarray
     escape: np.ndarray
     rays: int
+    rays_cast: int = 0
 
 
 def node_frames(patches: Patches) -> NodeFrames:

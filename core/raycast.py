@@ -52,6 +52,8 @@ class Tracer:
         # patch it leaves or reaches nor slips past a neighbouring wall.
         self.epsilon = 2e-5 * max(extent, 1e-6)
         self._counts = threading.local()
+        self._total = 0
+        self._adding = threading.Lock()
 
     @property
     def rays_cast(self) -> int:
@@ -59,8 +61,15 @@ class Tracer:
         tracer, and a job counts its own rays as the difference."""
         return getattr(self._counts, "rays", 0)
 
+    @property
+    def all_rays(self) -> int:
+        """Rays every thread has cast through the scene (a stage run on threads counts here)."""
+        return self._total
+
     def _count(self, rays: int) -> None:
         self._counts.rays = self.rays_cast + rays
+        with self._adding:
+            self._total += rays
 
     def occluded(self, origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Whether anything blocks each segment between two points (lifted off surfaces).
