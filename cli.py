@@ -165,6 +165,11 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gather-rays", type=int, metavar="N",
                         help="rays per shading point of the final gather that colours corners and pixels; "
                         "0 shows patch values averaged instead (default: from --quality, 256 for medium)")
+    parser.add_argument("--refine", type=int, metavar="N",
+                        help="rounds of adaptive refinement: patches whose light varies across them split "
+                        "2×2 and the bake runs again on them (default: from --quality, 1 for medium)")
+    parser.add_argument("--element-budget", type=int, metavar="N",
+                        help="most elements (patches) refinement may make (default: 4× the initial patches)")
     parser.add_argument("--memory-budget", type=_size, metavar="SIZE",
                         help="memory the bake may take, e.g. 4GiB or 800MiB; a bigger bake is refused "
                         "before it starts (default: half of the memory free now)")
@@ -203,13 +208,15 @@ def _run_bake(args: argparse.Namespace) -> int:
         raise GoralError(f"--aa must be at least 1, got {args.aa}")
     if args.patch_size is not None and not args.patch_size > 0:
         raise GoralError(f"--patch-size must be a positive number of metres, got {args.patch_size}")
-    for flag, value, least in (("--rays", args.rays, 1), ("--gather-rays", args.gather_rays, 0)):
+    for flag, value, least in (("--rays", args.rays, 1), ("--gather-rays", args.gather_rays, 0),
+                               ("--refine", args.refine, 0), ("--element-budget", args.element_budget, 1)):
         if value is not None and value < least:
             raise GoralError(f"{flag} must be at least {least}, got {value}")
     options = BakeOptions(input=args.scene, output=args.output, renders=args.render,
                           resolution=args.resolution, quality=args.quality, patch_size=args.patch_size,
                           aa=args.aa, method=args.method, rays=args.rays, gather_rays=args.gather_rays,
-                          memory_budget=args.memory_budget, form_factors=args.form_factors,
+                          memory_budget=args.memory_budget, refine=args.refine,
+                          element_budget=args.element_budget, form_factors=args.form_factors,
                           solver=args.solver, seed=args.seed,
                           frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report,
                           bake_copies=args.bake_copies, scheduler=args.scheduler, workers=args.workers,

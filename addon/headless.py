@@ -31,11 +31,14 @@ from .writeback import write_back, write_copies
 # Quality presets. Patch size is a fraction of the scene's bounding-box diagonal, so a
 # preset suits a room and a tabletop alike; --patch-size gives metres instead.
 # samples: analytic points per patch edge (dense); rays: per patch (sparse); gather:
-# rays per shading node of the final gather.
+# rays per shading node of the final gather; refine: rounds of adaptive refinement.
 QUALITY = {
-    "draft": {"patch_fraction": 1 / 12, "samples": 1, "rays": 64, "gather": 64, "tolerance": 1e-3, "aa": 1},
-    "medium": {"patch_fraction": 1 / 24, "samples": 2, "rays": 256, "gather": 256, "tolerance": 1e-4, "aa": 2},
-    "high": {"patch_fraction": 1 / 48, "samples": 3, "rays": 1024, "gather": 1024, "tolerance": 1e-6, "aa": 4},
+    "draft": {"patch_fraction": 1 / 12, "samples": 1, "rays": 64, "gather": 64, "refine": 0,
+              "tolerance": 1e-3, "aa": 1},
+    "medium": {"patch_fraction": 1 / 24, "samples": 2, "rays": 256, "gather": 256, "refine": 1,
+               "tolerance": 1e-4, "aa": 2},
+    "high": {"patch_fraction": 1 / 48, "samples": 3, "rays": 1024, "gather": 1024, "refine": 2,
+             "tolerance": 1e-6, "aa": 4},
 }
 
 
@@ -58,6 +61,8 @@ class BakeOptions:
     rays: int | None = None
     gather_rays: int | None = None
     memory_budget: int | None = None
+    refine: int | None = None
+    element_budget: int | None = None
     form_factors: str = "analytic"
     solver: str | None = None
     seed: int = 0
@@ -181,7 +186,9 @@ def _settings(options: BakeOptions, scene, unit_scale: float):
     gather_rays = preset["gather"] if options.gather_rays is None else options.gather_rays
     settings = core_bake.BakeSettings(patch_size=patch_size, method=options.method, form_factors=ff,
                                       solver=options.solver, tolerance=preset["tolerance"],
-                                      gather_rays=gather_rays, memory_budget=options.memory_budget)
+                                      gather_rays=gather_rays, memory_budget=options.memory_budget,
+                                      refine_passes=preset["refine"] if options.refine is None else options.refine,
+                                      element_budget=options.element_budget)
     return settings, options.aa or preset["aa"]
 
 
@@ -207,6 +214,7 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
         "goral_version": __version__,
         "blender_version": bpy.app.version_string,
         "patches": len(patches),
+        "elements": result.elements,
         "rays": int(result.rays),
         "method": result.method,
         "stages": {k: float(seconds.get(k, 0.0)) for k in ("export", "form_factors", "solve", "gather",

@@ -11,7 +11,7 @@ from typing import Callable, Sequence
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import formfactors, gather, lighting, methods, shading, solvers, sparse
+from . import adaptive, formfactors, gather, lighting, methods, shading, solvers, sparse
 from .cache import FormFactorCache, cache_key
 from .errors import CacheError, SceneError
 from .formfactors import FormFactorSettings
@@ -100,6 +100,9 @@ class BakeSettings:
         averaged at the nodes instead
     memory_budget : bytes a bake may take (None: half the free memory); a bigger bake
         is refused before it starts
+    refine_passes : rounds of adaptive refinement: patches whose light varies across them
+        by more than ``refine_threshold`` (relative) split 2×2, down to patch_size / 8,
+        while the elements stay within ``element_budget`` (None: 4× the initial patches)
     """
 
     patch_size: float = 0.1
@@ -111,6 +114,9 @@ class BakeSettings:
     light_samples: int = 2
     gather_rays: int = 0
     memory_budget: int | None = None
+    refine_passes: int = 0
+    refine_threshold: float = 0.5
+    element_budget: int | None = None
 
 
 @dataclass
@@ -141,6 +147,7 @@ class Bake:
     lights_key : what the direct light depends on besides geometry (a digest of the lights)
     node_direct : (q, 3) direct irradiance at the gather's nodes (None without a gather)
     gather_cache_status : as cache_status, for the final gather's rows
+    elements : {"initial": patches subdivision made, "final": after adaptive refinement}
     warnings : one-line messages for the user (a discarded cache file, say)
     """
 
@@ -168,6 +175,7 @@ class Bake:
     lights_key: str = ""
     node_direct: np.ndarray | None = None
     gather_cache_status: str = "off"
+    elements: dict = field(default_factory=dict)
 
     @property
     def form_factors(self) -> np.ndarray:
@@ -302,11 +310,37 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     and settings are the same (a re-solve after a colour, emission or light change):
     they are taken from it, and no ray is cast for them.
     """
+    clock = time.perf_counter()
+    checked = check(scene)
+    refined = reuse is not None and reuse.elements["final"] != reuse.elements["initial"]
+    # A re-solve of a refined bake keeps its elements, so its F stays valid.
+    patches = adaptive.same_elements(checked, reuse.patches) if refined else subdivide(checked, settings.patch_size)
+    initial = reuse.elements["initial"] if refined else len(patches)
+    result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
+                            time.perf_counter() - clock)
+    budget = settings.element_budget or 4 * initial
+    for _ in range(0 if refined else settings.refine_passes):
+        finer = adaptive.refine(checked, result.patches, result.node_irradiance, settings.refine_threshold,
+                                settings.patch_size / 8, budget)
+        if finer is None:
+            break
+        earlier = result
+        result = _bake_elements(scene, checked, finer, settings, run, progress, cache, announce, None, 0.0)
+        earlier.matrix.release()
+        result.seconds = {k: result.seconds[k] + earlier.seconds.get(k, 0.0) for k in result.seconds}
+        result.rays += earlier.rays
+        result.warnings = earlier.warnings + result.warnings
+    result.elements = {"initial": initial, "final": len(result.patches)}
+    return result
+
+
+def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settings: BakeSettings, run: JobRunner,
+                   progress: Progress | None, cache: FormFactorCache | None,
+                   announce: Callable[[str], None] | None, reuse: Bake | None, subdivided: float) -> Bake:
+    """The bake of one set of elements: transport, direct light, solve and display."""
     seconds = {}
     warnings: list[str] = []
     clock = time.perf_counter()
-    checked = check(scene)
-    patches = subdivide(checked, settings.patch_size)
     plan = methods.plan(settings.method, len(patches), settings.form_factors, settings.memory_budget)
     if announce is not None:
         announce(plan.describe())
@@ -320,7 +354,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     # Emissive faces are integrated exactly for display always, and for the patches too by
     # the sparse method, whose sampled rows would otherwise find a small lamp by chance.
     faces_direct = plan.method == "sparse"
-    seconds["patches"] = time.perf_counter() - clock
+    seconds["patches"] = subdivided + time.perf_counter() - clock
 
     clock = time.perf_counter()
     if same:

@@ -349,7 +349,7 @@ def baked_scene(tmp_path) -> Path:
 def test_the_baked_colours_rendered_as_emission_reproduce_the_report(tmp_path, cache):
     source = baked_scene(tmp_path)
     report, goral, baked = bake_and_render(tmp_path, source, (SIDE, SIDE), [
-        "--patch-size", "0.101", "--form-factors", "hemisphere", "--aa", "4"], cache)
+        "--patch-size", "0.101", "--refine", "0", "--aa", "4"], cache)
     assert report["patches"] == 2 * (16 * 16 + 16 * 8 + 16 * 8)     # one patch per face and side
     bpy.ops.wm.open_mainfile(filepath=str(baked), load_ui=False)
     scene = cr.configure_reference(bpy.context.scene, samples=64, resolution=SIDE, bounces=0)
