@@ -341,7 +341,8 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     seconds = {}
     warnings: list[str] = []
     clock = time.perf_counter()
-    plan = methods.plan(settings.method, len(patches), settings.form_factors, settings.memory_budget)
+    plan = methods.plan(settings.method, len(patches), settings.form_factors, settings.memory_budget,
+                        settings.gather_rays)
     if announce is not None:
         announce(plan.describe())
     settings = _resolved(settings, plan.method)

@@ -9,7 +9,7 @@ Both keep F, so a re-solve after a colour, emission or lamp change needs no new 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from .errors import SceneError
 from .formfactors import FormFactorSettings
@@ -53,15 +53,17 @@ class Plan:
                 f"{_gib(self.bytes)} of the {_gib(self.budget)} memory budget")
 
 
-def estimate(method: str, patch_count: int, settings: FormFactorSettings) -> int:
-    """Peak bytes of a bake of ``patch_count`` patches by ``method``."""
+def estimate(method: str, patch_count: int, settings: FormFactorSettings, gather_rays: int = 0) -> int:
+    """Peak bytes of a bake of ``patch_count`` patches by ``method``, with a final gather of
+    ``gather_rays`` per node (about one node per patch; its rows are kept like F's)."""
     if method == "dense":
         matrix = DENSE_BYTES_PER_ENTRY * patch_count ** 2
     elif method == "sparse":
         matrix = estimated_bytes(patch_count, settings)
     else:
         raise SceneError(f"unknown light-transport method {method!r}: use one of {', '.join(CHOICES)}")
-    return matrix + PATCH_BYTES * patch_count
+    gather = estimated_bytes(patch_count, replace(settings, rays=gather_rays)) + 24 * patch_count if gather_rays else 0
+    return matrix + gather + PATCH_BYTES * patch_count
 
 
 def default_budget() -> int:
@@ -71,7 +73,8 @@ def default_budget() -> int:
     return int(0.5 * psutil.virtual_memory().available)
 
 
-def plan(method: str, patch_count: int, settings: FormFactorSettings, budget: int | None = None) -> Plan:
+def plan(method: str, patch_count: int, settings: FormFactorSettings, budget: int | None = None,
+         gather_rays: int = 0) -> Plan:
     """Pick the method (for "auto") and refuse a bake that would not fit the budget.
 
     Raises SceneError before any work, with the estimate and what to change.
@@ -80,14 +83,14 @@ def plan(method: str, patch_count: int, settings: FormFactorSettings, budget: in
         raise SceneError(f"unknown light-transport method {method!r}: use one of {', '.join(CHOICES)}")
     budget = default_budget() if budget is None else int(budget)
     if method == "auto":
-        dense = estimate("dense", patch_count, settings)
+        dense = estimate("dense", patch_count, settings, gather_rays)
         if patch_count <= AUTO_DENSE_PATCHES and dense <= budget:
             method, reason = "dense", f"auto: at most {AUTO_DENSE_PATCHES} patches"
         else:
             method, reason = "sparse", "auto"
     else:
         reason = "as asked"
-    needed = estimate(method, patch_count, settings)
+    needed = estimate(method, patch_count, settings, gather_rays)
     if needed > budget:
         hint = ("use --method sparse, " if method == "dense" else "lower the rays per patch, ")
         raise SceneError(f"{patch_count} patches by the {method} method need about {_gib(needed)}, more "

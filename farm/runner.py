@@ -225,10 +225,19 @@ class DaskRunner:
 
 
 
+# Bytes below which an array travels inside each job rather than being sent once.
+SMALL_ARRAY = 1 << 16
+
+
 def _small(value) -> bool:
-    """Plain values and frozen dataclasses (settings) travel inside each job."""
-    frozen = dataclasses.is_dataclass(value) and value.__dataclass_params__.frozen
-    return isinstance(value, SMALL) or frozen
+    """Plain values, small arrays and frozen dataclasses of them (settings) travel inside
+    each job; anything bigger is sent once and shared. (A frozen dataclass of arrays — the
+    gather's node frames — inside each of hundreds of jobs took the scheduler to 3.8 GB.)"""
+    if isinstance(value, np.ndarray):
+        return value.nbytes < SMALL_ARRAY
+    if dataclasses.is_dataclass(value) and value.__dataclass_params__.frozen:
+        return all(_small(getattr(value, f.name)) for f in dataclasses.fields(value))
+    return isinstance(value, SMALL)
 
 
 def _hold(value):
