@@ -10,6 +10,7 @@ scheduler and workers when it starts one) are measured by polling them with psut
     .venv/bin/python bench/scale.py --out out/bench/scale                 # 1k … 220k patches
     .venv/bin/python bench/scale.py --sizes 0.0014 --workers 2 --out …    # ~2M patches on 2 workers
     .venv/bin/python bench/scale.py --quick --out /tmp/scale               # two small runs
+    .venv/bin/python bench/scale.py --plot-runs A/scale.json B/scale.json --plot-to docs/scaling.png
 
 Results go to OUT/scale.json (every figure and the command lines) and OUT/scale.png (time
 and memory against patches, log-log).
@@ -124,7 +125,7 @@ def plot(runs: list[dict], path: Path) -> None:
     right.set_ylabel("MiB")
     right.grid(True, which="both", alpha=0.3)
     right.legend()
-    fig.suptitle("Goral, sparse method: Cornell box bake + 1152×900 render")
+    fig.suptitle("Goral, sparse method: Cornell box bake + 1152×900 render, 2 cores")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -136,8 +137,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, help="--workers of the bake (default: the bake's own choice)")
     parser.add_argument("--quick", action="store_true", help=f"only {QUICK}")
     parser.add_argument("--goral-args", default="", help="more flags for the bake, e.g. '--quality draft'")
+    parser.add_argument("--plot-runs", type=Path, nargs="+", metavar="SCALE.json",
+                        help="plot the runs of earlier results (several files make one curve) and stop")
+    parser.add_argument("--plot-to", type=Path, help="where --plot-runs writes the PNG (default OUT/scale.png)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.plot_runs:
+        runs = [run for path in args.plot_runs for run in json.loads(path.read_text())["runs"]]
+        plot(sorted(runs, key=lambda run: run["report"]["patches"]), args.plot_to or args.out / "scale.png")
+        return 0
     sizes = args.sizes or (QUICK if args.quick else SIZES)
     runs = []
     for size in sizes:
