@@ -157,9 +157,16 @@ def _polygon_order(starts: np.ndarray, totals: np.ndarray, mirrored: bool) -> np
     return starts[face] + within
 
 
+# Flat faces whose normals differ by less than this (1 − cos) are one plane.
+COPLANAR = 1e-6
+
+
 def _smooth_surfaces(mesh, p: int, loops: int) -> np.ndarray:
-    """Surface id per face: smooth faces joined across edges that are not sharp."""
+    """Surface id per face: smooth faces joined across edges that are not sharp, and flat
+    faces joined to flat neighbours in the same plane (a flat-shaded wall cut into faces
+    is one surface: its corners share the light, as they share one normal)."""
     smooth = _get(mesh.polygons, "use_smooth", p, bool)
+    normals = _get(mesh.polygons, "normal", 3 * p, np.float64).reshape(p, 3)
     edges = len(mesh.edges)
     sharp = np.zeros(edges, bool)
     if "sharp_edge" in mesh.attributes:
@@ -167,11 +174,13 @@ def _smooth_surfaces(mesh, p: int, loops: int) -> np.ndarray:
     loop_edge = _get(mesh.loops, "edge_index", loops, np.int64)
     totals = _get(mesh.polygons, "loop_total", p, np.int64)
     face_of_loop = np.repeat(np.arange(p), totals)
-    keep = smooth[face_of_loop] & ~sharp[loop_edge]
-    order = np.argsort(loop_edge[keep], kind="stable")
-    edge_sorted, face_sorted = loop_edge[keep][order], face_of_loop[keep][order]
+    order = np.argsort(loop_edge, kind="stable")
+    edge_sorted, face_sorted = loop_edge[order], face_of_loop[order]
     same = edge_sorted[1:] == edge_sorted[:-1]
-    return _components(p, face_sorted[:-1][same], face_sorted[1:][same])
+    a, b, edge = face_sorted[:-1][same], face_sorted[1:][same], edge_sorted[1:][same]
+    coplanar = ~smooth[a] & ~smooth[b] & (np.einsum("kd,kd->k", normals[a], normals[b]) > 1 - COPLANAR)
+    join = ((smooth[a] & smooth[b]) | coplanar) & ~sharp[edge]
+    return _components(p, a[join], b[join])
 
 
 def _components(count: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:

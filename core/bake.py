@@ -18,7 +18,7 @@ from .formfactors import FormFactorSettings
 from .matrix import BlockMatrix
 from .matrix import solve as solve_blocks
 from .geometry import PatchGeometry
-from .patches import Patches, subdivide
+from .patches import Patches, recoloured, same_geometry, subdivide
 from .scene import AreaEmitters, CheckedScene, Scene, check
 
 Progress = Callable[[str, int, int], None]
@@ -313,8 +313,14 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     clock = time.perf_counter()
     checked = check(scene)
     refined = reuse is not None and reuse.elements["final"] != reuse.elements["initial"]
-    # A re-solve of a refined bake keeps its elements, so its F stays valid.
-    patches = adaptive.same_elements(checked, reuse.patches) if refined else subdivide(checked, settings.patch_size)
+    if reuse is not None and same_geometry(reuse.checked.scene, scene) and reuse.settings.patch_size == settings.patch_size:
+        # A re-solve keeps the earlier bake's elements (refined or not), so its F stays valid;
+        # only their materials are read anew, without subdividing again.
+        patches = recoloured(reuse.patches, checked)
+    elif refined:
+        patches = adaptive.same_elements(checked, reuse.patches)
+    else:
+        patches = subdivide(checked, settings.patch_size)
     initial = reuse.elements["initial"] if refined else len(patches)
     result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
                             time.perf_counter() - clock)

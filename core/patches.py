@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -11,7 +11,7 @@ from .errors import SceneError
 from .polygons import triangulate
 from . import textures
 from .sampling import stratum_centres
-from .scene import CheckedScene
+from .scene import CheckedScene, Scene
 
 # A back patch lists its corners in reverse, so its normal flips; slot k of the front
 # patch is slot BACK_SLOT[k] of its back twin (triangles repeat their last corner).
@@ -231,6 +231,23 @@ def _with_back_sides(checked, front, face, is_triangle) -> Patches:
     return Patches(corners, is_triangle, centres, normals, areas, face, side, twin, rho,
                    scene.emission[face], nodes, node_positions, corner_nodes, uv, texture,
                    tuple(scene.textures))
+
+
+def same_geometry(one: Scene, other: Scene) -> bool:
+    """Whether two scenes have the same faces in the same places (materials may differ)."""
+    return all(np.array_equal(getattr(one, name), getattr(other, name))
+               for name in ("vertices", "face_starts", "corner_vertices", "two_sided", "surface", "uv"))
+
+
+def recoloured(patches: Patches, checked: CheckedScene) -> Patches:
+    """The same patches with the materials of ``checked``, a scene of the same geometry."""
+    scene = checked.scene
+    texture = np.full(len(patches), -1, np.int64) if scene.face_texture is None else scene.face_texture[patches.face]
+    rho = scene.rho[patches.face]
+    for index, image in enumerate(scene.textures):
+        rho = _texture_means(rho, texture == index, image, patches.uv, patches.is_triangle)
+    return replace(patches, rho=rho, emission=scene.emission[patches.face], texture=texture,
+                   textures=tuple(scene.textures))
 
 
 def _texture_means(rho, chosen, image, uv, is_triangle, per_axis: int = 4) -> np.ndarray:
