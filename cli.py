@@ -84,19 +84,23 @@ def _run_demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .core import bake, images, render, samples
+    from .core.formfactors import FormFactorSettings
 
     width, height = args.resolution
     images.check_display(view=args.view)  # a typo fails now, not after the bake
     progress = ProgressPrinter()
-    result = bake.bake(samples.cornell_box(), bake.BakeSettings(patch_size=args.patch_size),
-                       progress=progress)
+    # The medium preset's light transport (see addon/headless.py QUALITY).
+    settings = bake.BakeSettings(patch_size=args.patch_size, method="auto", tolerance=1e-4, gather_rays=256,
+                                 refine_passes=1, form_factors=FormFactorSettings(rays=256))
+    result = bake.bake(samples.cornell_box(), settings, progress=progress, announce=progress.note)
     image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky,
-                          samples.cornell_camera(width, height), aa=args.aa, progress=progress)
+                          samples.cornell_camera(width, height), aa=args.aa, progress=progress,
+                          direct=result.pixel_direct())
     out = Path(args.out)
     exr = images.write_exr(out / "cornell_box.exr", image)
     png = images.write_png(out / "cornell_box.png", image, view=args.view)
     solution = result.solution
-    print(f"{len(result.patches)} patches, {result.rays} rays; form factors "
+    print(f"{len(result.patches)} patches ({result.method}), {result.rays} rays; form factors "
           f"{result.seconds['form_factors']:.1f} s, solve ({solution.method}) "
           f"{result.seconds['solve']:.2f} s, residual {solution.residual:.1e}", file=sys.stderr)
     print(exr)

@@ -141,7 +141,8 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
         image = None
         if camera is not None:
             image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky, camera,
-                                  aa=aa, seed=options.seed, run=run, progress=progress)
+                                  aa=aa, seed=options.seed, run=run, progress=progress,
+                                  direct=result.pixel_direct())
         seconds["render"] = time.perf_counter() - clock
 
     clock = time.perf_counter()

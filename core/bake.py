@@ -177,6 +177,23 @@ class Bake:
     gather_cache_status: str = "off"
     elements: dict = field(default_factory=dict)
 
+    def pixel_direct(self, run: JobRunner = run_here):
+        """What a render needs to light samples by lamps directly where a lamp's shadow edge
+        crosses a patch, or None without lamps or a final gather (``render.PixelDirect``).
+
+        Lamps only: their shadows are hard, one ray per sample finds them exactly. The soft
+        light of area lights and emissive faces interpolates well between the nodes, and
+        would cost a contour integral per sample.
+        """
+        from .render import PixelDirect
+
+        scene = self.checked.scene
+        if self.gather is None or not len(scene.lamps):
+            return None
+        lamps = lighting.DirectLights(scene.lamps, AreaEmitters.none(), AreaEmitters.none(), np.zeros(3))
+        at_nodes = gather.direct(self.geometry, lamps, self.gather, self.settings.form_factors.seed, run)
+        return PixelDirect.where_sharp(self.patches, lamps, at_nodes, self.gather.frames.normals)
+
     @property
     def form_factors(self) -> np.ndarray:
         """All of F, (n, n) float32, fetched from wherever its blocks are."""
@@ -279,24 +296,28 @@ def cached_gather(geometry: PatchGeometry, settings: BakeSettings, cache: FormFa
     key = None
     if cache is not None:
         key = cache_key(patches, replace(settings.form_factors, rays=rays, method="hemisphere"), "gather")
-        found = cache.load(key, q, boundaries, columns=len(patches), extra=3)
+        # stored with each node: the point it gathered at and whether it stayed buried
+        found = cache.load(key, q, boundaries, columns=len(patches), extra=4)
         if found.warning:
             warnings.append(found.warning)
         if found.status == "hit":
-            blocks = [gather.GatherRows(rows, found.extra[rows.start:rows.stop]) for rows in found.matrix]
-            return gather.GatherMap(frames, BlockMatrix(run_here, blocks, q), found.extra, found.escape, rays,
-                                    0), "hit"
+            points, buried = found.extra[:, :3], found.extra[:, 3] > 0
+            blocks = [gather.GatherRows(rows, points[rows.start:rows.stop], buried[rows.start:rows.stop])
+                      for rows in found.matrix]
+            return gather.GatherMap(frames, BlockMatrix(run_here, blocks, q), points, found.escape, buried,
+                                    rays), "hit"
     matrix = gather.gather_matrix(geometry, frames, rays, settings.form_factors.seed, run, progress)
     escape, cast = matrix.summaries()
-    points = gather.gathered_points(matrix)
+    points, buried = gather.gathered_points(matrix)
+    found = gather.GatherMap(frames, matrix, points, escape, buried, rays, cast)
     if cache is None:
-        return gather.GatherMap(frames, matrix, points, escape, rays, cast), "off"
+        return found, "off"
     try:
         cache.store_sparse(key, (block.rows for block in matrix.blocks()), escape, columns=len(patches),
-                           extra=points)
+                           extra=np.column_stack([points, buried]))
     except CacheError as error:
         warnings.append(str(error))
-    return gather.GatherMap(frames, matrix, points, escape, rays, cast), "miss"
+    return found, "miss"
 
 
 def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner = run_here,
@@ -421,7 +442,9 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
             before = geometry.tracer.all_rays
             node_direct = gather.direct(geometry, display_lights, found, settings.form_factors.seed, run)
             rays += geometry.tracer.all_rays - before
-        node_irradiance = gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi
+        node_irradiance = gather.fill_buried(
+            patches, gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi,
+            found.buried)
         rays += found.rays_cast if gather_status != "reused" else 0
         node_radiance = (shading.node_values(patches, patches.rho) * node_irradiance
                          + shading.node_values(patches, patches.emission))

@@ -3,10 +3,13 @@ the albedo at each hit, so image textures stay sharp, plus emission."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .camera import Camera
 from .geometry import PatchGeometry
+from .lighting import DirectLights
 from .patches import BACK_ORDER_QUAD, BACK_ORDER_TRIANGLE
 from .sampling import job_rng
 
@@ -22,9 +25,44 @@ def tiles(camera: Camera, size: int = TILE) -> list[tuple[int, int, int, int]]:
             for x in range(0, camera.resolution_x, size)]
 
 
+# A patch whose corners' lamp light differs by more than this share of its mean (a
+# shadow edge crosses it) is lit per sample, by shadow rays, instead of interpolated.
+SHARP = 0.2
+
+
+@dataclass(frozen=True)
+class PixelDirect:
+    """Direct light computed at each camera sample where interpolation would blur it.
+
+    Attributes
+    ----------
+    lights : the lights computed per sample (the lamps)
+    node_direct : (q, 3) float64, their part of the nodes' H/π (what is interpolated
+        elsewhere and replaced here)
+    node_normals : (q, 3) float64, unit, interpolated into each sample's shading normal
+    sharp : (p,) bool, the patches lit per sample
+    """
+
+    lights: DirectLights
+    node_direct: np.ndarray
+    node_normals: np.ndarray
+    sharp: np.ndarray
+
+    @classmethod
+    def where_sharp(cls, patches, lights: DirectLights, node_direct: np.ndarray,
+                    node_normals: np.ndarray) -> PixelDirect:
+        """Per-sample direct light on the patches a shadow edge (or a light's falloff) crosses.
+
+        ``node_direct`` is irradiance H (W/m²) at the nodes."""
+        light = node_direct.sum(axis=1)[patches.nodes]                    # (p, 4)
+        mean = np.maximum(light.mean(axis=1), 1e-3 * max(float(light.mean()), 1e-300))
+        sharp = (light.max(axis=1) - light.min(axis=1)) > SHARP * mean
+        return cls(lights, node_direct / np.pi, node_normals, sharp)
+
+
 def render_tile(geometry: PatchGeometry, node_irradiance: np.ndarray, sky: np.ndarray,
                 camera: Camera, tile: tuple[int, int, int, int], aa: int = 2,
-                seed: int = 0) -> np.ndarray:
+                seed: int = 0, direct: PixelDirect | None = None) -> np.ndarray:
     """One job: the linear radiance of a tile, aa × aa stratified samples per pixel.
 
     Parameters
@@ -32,6 +70,7 @@ def render_tile(geometry: PatchGeometry, node_irradiance: np.ndarray, sky: np.nd
     node_irradiance : (q, 3) float64, H/π at shading nodes: the radiance a white
         surface would have there
     sky : (3,) float64, radiance seen where rays escape (Cycles shows the world)
+    direct : where and how to light samples directly (None: interpolate everywhere)
 
     Returns
     -------
@@ -44,15 +83,17 @@ def render_tile(geometry: PatchGeometry, node_irradiance: np.ndarray, sky: np.nd
     near, far = camera.clip_distances(directions)
     hits = geometry.tracer.intersect(origins, directions, skip=near)
     hits.triangle[hits.distance > far] = -1
-    colour = shade_hits(geometry, node_irradiance, directions, hits, sky)
+    colour = shade_hits(geometry, node_irradiance, directions, hits, sky, origins, direct, rng)
     per_pixel = colour.reshape(y1 - y0, x1 - x0, aa * aa, 3).mean(axis=2)
     return per_pixel.astype(np.float32)
 
 
 def shade_hits(geometry: PatchGeometry, node_irradiance: np.ndarray, directions: np.ndarray,
-               hits, sky: np.ndarray) -> np.ndarray:
+               hits, sky: np.ndarray, origins: np.ndarray | None = None, direct: PixelDirect | None = None,
+               rng: np.random.Generator | None = None) -> np.ndarray:
     """Radiance seen along each ray, (k, 3): albedo × Gouraud-interpolated H/π + emission,
-    on the side of the patch the ray arrives at.
+    on the side of the patch the ray arrives at; on ``direct.sharp`` patches the direct
+    part of H is computed at the hit itself (shadow rays), the rest interpolated.
 
     The back of a one-sided face has no patch and shows black, as it has no light.
     """
@@ -67,22 +108,38 @@ def shade_hits(geometry: PatchGeometry, node_irradiance: np.ndarray, directions:
     surface = np.maximum(seen, 0)
     nodes = patches.nodes[surface[:, None], own_slots]                    # (k, 3)
     lighting = np.einsum("kc,kcd->kd", weights, node_irradiance[nodes])
+    if direct is not None:
+        exact = np.flatnonzero(hit & (seen >= 0) & direct.sharp[surface])
+        if len(exact):
+            lighting[exact] += _direct_here(geometry, direct, origins[exact], directions[exact],
+                                            hits.distance[exact], surface[exact], nodes[exact], weights[exact], rng)
     shaded = patches.albedo(surface, own_slots, weights) * lighting + patches.emission[surface]
     colour = np.where(hit[:, None], np.where((seen >= 0)[:, None], shaded, 0.0), sky[None, :])
     return colour
 
 
+def _direct_here(geometry, direct: PixelDirect, origins, directions, distance, patch, nodes, weights, rng):
+    """Exact direct H/π at hit points less its interpolation from the nodes, (k, 3)."""
+    points = origins + distance[:, None] * directions
+    normal = np.einsum("kc,kcd->kd", weights, direct.node_normals[nodes])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    exact = direct.lights.irradiance(geometry, points, normal, geometry.lift(patch), rng) / np.pi
+    return exact - np.einsum("kc,kcd->kd", weights, direct.node_direct[nodes])
+
+
 def render(geometry: PatchGeometry, node_irradiance: np.ndarray, sky: np.ndarray, camera: Camera,
-           aa: int = 2, seed: int = 0, run=None, progress=None) -> np.ndarray:
+           aa: int = 2, seed: int = 0, run=None, progress=None, direct: PixelDirect | None = None) -> np.ndarray:
     """The whole view as tile jobs, (h, w, 3) float32 linear radiance.
 
-    ``run`` and ``progress`` are as in :mod:`goral.core.bake` (in-process by default).
+    ``run`` and ``progress`` are as in :mod:`goral.core.bake` (in-process by default);
+    ``direct`` lights the samples on patches a shadow edge crosses by shadow rays.
     """
     from .bake import run_here
 
     run = run or run_here
     tile_list = tiles(camera)
-    jobs = [(geometry, node_irradiance, np.asarray(sky, float), camera, tile, aa, seed) for tile in tile_list]
+    jobs = [(geometry, node_irradiance, np.asarray(sky, float), camera, tile, aa, seed, direct)
+            for tile in tile_list]
     tick = None if progress is None else (lambda done: progress("render", done, len(jobs)))
     return assemble(camera, tile_list, run(render_tile, jobs, tick))
 

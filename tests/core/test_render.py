@@ -139,3 +139,33 @@ def test_image_textures_stay_sharp_while_light_is_smooth():
     # (the outermost pixels blend with the far side: the texture repeats, as in Blender)
     assert np.all(image[1:3, 1:3] > 0.99) and np.all(image[1:3, 5:7] < 0.01)
     assert np.all(image[5:7, 5:7] > 0.99) and np.all(image[5:7, 1:3] < 0.01)
+
+
+def test_a_shadow_edge_is_sharp_in_the_render_where_a_patch_straddles_it():
+    """A plate 1 m over a floor casts the point lamp's shadow across big floor patches; the
+    render lights those patches per sample, so pixels either side of the edge follow the
+    lamp law (I·cosθ/d² · ρ/π outside, nothing but the bounce inside), not a blur."""
+    from goral.core.formfactors import FormFactorSettings
+    from goral.core.scene import Lamps
+
+    floor = [[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]]
+    plate = [[-0.3, -0.3, 1.0], [-0.3, 0.3, 1.0], [0.3, 0.3, 1.0], [0.3, -0.3, 1.0]]     # faces down
+    lamp = Lamps.make([{"kind": "point", "position": (0, 0, 2.0), "power": (400.0,) * 3, "soft_falloff": False}])
+    scene = Scene.from_polygons([np.array(floor, float), np.array(plate, float)], rho=(0.5,) * 3,
+                                two_sided=False, lamps=lamp)
+    result = bake(scene, BakeSettings(patch_size=1.0, method="sparse", gather_rays=16,
+                                      form_factors=FormFactorSettings(rays=16)))
+    matrix = np.eye(4)
+    matrix[:3, 3] = (0.0, 0.0, 0.5)                  # under the plate, looking down at the floor
+    camera = Camera(matrix, projection="orthographic", ortho_scale=2.4, resolution_x=48, resolution_y=48)
+    image = render.render(result.geometry, result.node_irradiance, np.zeros(3), camera, aa=1,
+                          direct=result.pixel_direct())
+    blurred = render.render(result.geometry, result.node_irradiance, np.zeros(3), camera, aa=1)
+    x = (np.arange(48) + 0.5) / 48 * 2.4 - 1.2       # pixel centres along the middle row, metres
+    row, plain = image[24, :, 0], blurred[24, :, 0]
+    lit = np.abs(x) > 0.65                            # the shadow's half-width is 0.6 m
+    by_hand = 400 / (4 * np.pi) * 2.0 / (x ** 2 + 4.0) ** 1.5 * 0.5 / np.pi
+    bounce = row[np.abs(x) < 0.55].max()              # inside: the light the plate's underside... none
+    assert row[lit] == pytest.approx(by_hand[lit] + bounce, rel=0.05, abs=0.002)
+    assert row[np.abs(x) < 0.55].max() < 0.1 * by_hand[lit].min()
+    assert np.abs(plain - np.where(lit, by_hand, 0)).mean() > 3 * np.abs(row - np.where(lit, by_hand, 0)).mean()
