@@ -200,13 +200,18 @@ class Bake:
         return self.matrix.dense()
 
 
+# The two kinds of F: the job that makes a row block, and how blocks come back from the cache.
+JOBS = {"dense": formfactors.compute_block, "sparse": sparse.compute_block}
+
+
 def form_factor_matrix(geometry: PatchGeometry, settings: FormFactorSettings,
-                       run: JobRunner = run_here, progress: Progress | None = None) -> BlockMatrix:
-    """All rows of F as independent row-block jobs, kept where they were computed."""
+                       run: JobRunner = run_here, progress: Progress | None = None,
+                       kind: str = "dense") -> BlockMatrix:
+    """All rows of F (dense or sparse) as independent row-block jobs, kept where they were computed."""
     n = len(geometry.patches)
     jobs = [(geometry, lo, hi, settings) for lo, hi in formfactors.row_blocks(n, settings)]
     tick = None if progress is None else (lambda done: progress("form_factors", done, len(jobs)))
-    return BlockMatrix(run, run.keep(formfactors.compute_block, jobs, tick), n)
+    return BlockMatrix(run, run.keep(JOBS[kind], jobs, tick), n)
 
 
 def compute_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
@@ -223,8 +228,10 @@ def compute_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
 
 def cached_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
                         cache: FormFactorCache | None, run: JobRunner = run_here,
-                        progress: Progress | None = None, warnings: list | None = None):
-    """F (in blocks) and escape from the cache when it has them, else computed and stored.
+                        progress: Progress | None = None, warnings: list | None = None,
+                        kind: str = "dense"):
+    """F (in blocks, dense or sparse) and escape from the cache when it has them, else
+    computed and stored.
 
     Returns (matrix, escape, rays, status); a cache that cannot be written costs a
     warning, not the bake. Computed blocks stay where they were made; only the cache
@@ -232,49 +239,26 @@ def cached_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
     """
     warnings = [] if warnings is None else warnings
     n = len(geometry.patches)
-    key = cache_key(geometry.patches, settings) if cache is not None else None
-    if cache is not None:
-        found = cache.load(key, n)
-        if found.warning:
-            warnings.append(found.warning)
-        if found.status == "hit":
-            blocks = [formfactors.FormFactorBlock(lo, hi, found.matrix[lo:hi], found.escape[lo:hi], 0)
-                      for lo, hi in formfactors.row_blocks(n, settings)]
-            return BlockMatrix(run_here, blocks, n), found.escape, 0, "hit"
-    matrix = form_factor_matrix(geometry, settings, run, progress)
-    escape, rays = matrix.summaries()
-    if cache is None:
-        return matrix, escape, rays, "off"
-    try:
-        cache.store(key, matrix.row_blocks(), escape)
-    except CacheError as error:
-        warnings.append(str(error))
-    return matrix, escape, rays, "miss"
-
-
-def cached_sparse_form_factors(geometry: PatchGeometry, settings: FormFactorSettings,
-                               cache: FormFactorCache | None, run: JobRunner = run_here,
-                               progress: Progress | None = None, warnings: list | None = None):
-    """Sparse F (in blocks, kept where computed), escape, rays and the cache status, as
-    :func:`cached_form_factors` gives the dense one."""
-    warnings = [] if warnings is None else warnings
-    n = len(geometry.patches)
     boundaries = formfactors.row_blocks(n, settings)
-    key = cache_key(geometry.patches, settings, "sparse") if cache is not None else None
+    key = cache_key(geometry.patches, settings, kind) if cache is not None else None
     if cache is not None:
-        found = cache.load(key, n, boundaries)
+        found = cache.load(key, n, boundaries if kind == "sparse" else None)
         if found.warning:
             warnings.append(found.warning)
         if found.status == "hit":
-            return BlockMatrix(run_here, found.matrix, n), found.escape, 0, "hit"
-    jobs = [(geometry, lo, hi, settings) for lo, hi in boundaries]
-    tick = None if progress is None else (lambda done: progress("form_factors", done, len(jobs)))
-    matrix = BlockMatrix(run, run.keep(sparse.compute_block, jobs, tick), n)
+            blocks = found.matrix if kind == "sparse" else [
+                formfactors.FormFactorBlock(lo, hi, found.matrix[lo:hi], found.escape[lo:hi], 0)
+                for lo, hi in boundaries]
+            return BlockMatrix(run_here, blocks, n), found.escape, 0, "hit"
+    matrix = form_factor_matrix(geometry, settings, run, progress, kind)
     escape, rays = matrix.summaries()
     if cache is None:
         return matrix, escape, rays, "off"
     try:
-        cache.store_sparse(key, matrix.blocks(), escape)
+        if kind == "sparse":
+            cache.store_sparse(key, matrix.blocks(), escape)
+        else:
+            cache.store(key, matrix.row_blocks(), escape)
     except CacheError as error:
         warnings.append(str(error))
     return matrix, escape, rays, "miss"
@@ -296,25 +280,21 @@ def cached_gather(geometry: PatchGeometry, settings: BakeSettings, cache: FormFa
     key = None
     if cache is not None:
         key = cache_key(patches, replace(settings.form_factors, rays=rays, method="hemisphere"), "gather")
-        # stored with each node: the point it gathered at and whether it stayed buried
-        found = cache.load(key, q, boundaries, columns=len(patches), extra=4)
+        found = cache.load(key, q, boundaries, columns=len(patches), extra=3)   # with each node's point
         if found.warning:
             warnings.append(found.warning)
         if found.status == "hit":
-            points, buried = found.extra[:, :3], found.extra[:, 3] > 0
-            blocks = [gather.GatherRows(rows, points[rows.start:rows.stop], buried[rows.start:rows.stop])
-                      for rows in found.matrix]
-            return gather.GatherMap(frames, BlockMatrix(run_here, blocks, q), points, found.escape, buried,
-                                    rays), "hit"
+            blocks = [gather.GatherRows(rows, found.extra[rows.start:rows.stop]) for rows in found.matrix]
+            return gather.GatherMap(frames, BlockMatrix(run_here, blocks, q), found.extra, found.escape, rays), "hit"
     matrix = gather.gather_matrix(geometry, frames, rays, settings.form_factors.seed, run, progress)
     escape, cast = matrix.summaries()
-    points, buried = gather.gathered_points(matrix)
-    found = gather.GatherMap(frames, matrix, points, escape, buried, rays, cast)
+    points = gather.gathered_points(matrix)
+    found = gather.GatherMap(frames, matrix, points, escape, rays, cast)
     if cache is None:
         return found, "off"
     try:
         cache.store_sparse(key, (block.rows for block in matrix.blocks()), escape, columns=len(patches),
-                           extra=np.column_stack([points, buried]))
+                           extra=points)
     except CacheError as error:
         warnings.append(str(error))
     return found, "miss"
@@ -387,13 +367,10 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     clock = time.perf_counter()
     if same:
         matrix, escape, rays, cache_status = reuse.matrix, reuse.escape, 0, "reused"
-    elif plan.method == "sparse":
-        matrix, escape, rays, cache_status = cached_sparse_form_factors(geometry, settings.form_factors,
-                                                                        cache, run, progress, warnings)
     else:
         matrix, escape, rays, cache_status = cached_form_factors(geometry, settings.form_factors, cache, run,
-                                                                 progress, warnings)
-        if settings.reciprocity:  # needs F and its transpose together: done here, for small scenes
+                                                                 progress, warnings, kind)
+        if settings.reciprocity and kind == "dense":  # needs F and its transpose together: done here, for small scenes
             F = formfactors.enforce_reciprocity(matrix.dense(), patches.areas)
             matrix.release()
             matrix = BlockMatrix(run_here, [formfactors.FormFactorBlock(lo, hi, F[lo:hi], escape[lo:hi], 0)
@@ -442,9 +419,7 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
             before = geometry.tracer.all_rays
             node_direct = gather.direct(geometry, display_lights, found, settings.form_factors.seed, run)
             rays += geometry.tracer.all_rays - before
-        node_irradiance = gather.fill_buried(
-            patches, gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi,
-            found.buried)
+        node_irradiance = gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi
         rays += found.rays_cast if gather_status != "reused" else 0
         node_radiance = (shading.node_values(patches, patches.rho) * node_irradiance
                          + shading.node_values(patches, patches.emission))

@@ -64,13 +64,10 @@ class GatherRows:
     ----------
     rows : SparseBlock (r, p): share of each node's rays landing on each patch, and escaping
     points : (r, 3) float64, where each node gathered (moved off buried spots)
-    buried : (r,) bool, nodes still inside other geometry from their inner point: their
-        light is taken from their neighbours instead (:func:`fill_buried`)
     """
 
     rows: SparseBlock
     points: np.ndarray
-    buried: np.ndarray
 
     start = property(lambda self: self.rows.start)
     stop = property(lambda self: self.rows.stop)
@@ -92,7 +89,6 @@ class GatherMap:
     matrix : BlockMatrix over nodes of GatherRows, held by the runner
     points : (q, 3) float64, where each node gathered
     escape : (q,) float32, share of each node's rays reaching the sky
-    buried : (q,) bool, nodes still inside other geometry (filled from their neighbours)
     rays : rays per node
     rays_cast : rays cast to make the rows (0 when they came from the cache)
     """
@@ -101,7 +97,6 @@ class GatherMap:
     matrix: object
     points: np.ndarray
     escape: np.ndarray
-    buried: np.ndarray
     rays: int
     rays_cast: int = 0
 
@@ -147,15 +142,13 @@ def gather_block(geometry: PatchGeometry, frames: NodeFrames, start: int, stop: 
     points = frames.points[nodes].copy()
     landed, escaped, back = _cast(geometry, points, frames.normals[nodes], frames.patch[nodes], per_axis, rng)
     buried = np.flatnonzero(back.mean(axis=1) > BURIED)
-    still = np.zeros(len(nodes), bool)
     if len(buried):
         points[buried] = frames.inner[nodes[buried]]
         again = _cast(geometry, points[buried], frames.normals[nodes[buried]], frames.patch[nodes[buried]],
                       per_axis, rng)
         landed[buried], escaped[buried] = again[0], again[1]
-        still[buried] = again[2].mean(axis=1) > BURIED
     rows = sparse.tally(landed, len(geometry.patches), escaped, geometry.tracer.rays_cast - before, start)
-    return GatherRows(rows, points, still)
+    return GatherRows(rows, points)
 
 
 def _cast(geometry, points, normals, patch, per_axis, rng):
@@ -169,39 +162,6 @@ def _cast(geometry, points, normals, patch, per_axis, rng):
     front = geometry.triangle_patch[np.maximum(hits, 0)]
     back = (hits >= 0) & (np.einsum("kd,kd->k", directions, geometry.patches.normals[front]) > 0)
     return landed.reshape(r, count), (hits < 0).reshape(r, count), back.reshape(r, count)
-
-
-def fill_buried(patches: Patches, values: np.ndarray, buried: np.ndarray, rounds: int = 4) -> np.ndarray:
-    """Node values with each buried node's replaced by the mean of its patches' other
-    corners (area-weighted), spreading a few rings where whole patches are buried.
-
-    A corner inside another object (the floor under a box standing on it) sees only the
-    box's inside; interpolated from there, the dark would bleed over the visible part of
-    its patch as a blotch along the contact.
-    """
-    values = values.copy()
-    valid = ~buried
-    q = len(values)
-    slots = np.ones(patches.nodes.shape, bool)
-    slots[patches.is_triangle, 3] = False
-    node = patches.nodes[slots]
-    owner = np.broadcast_to(np.arange(len(patches))[:, None], patches.nodes.shape)[slots]
-    for _ in range(rounds):
-        if valid.all():
-            break
-        good = valid[node]
-        weight = np.bincount(owner, good.astype(float), minlength=len(patches))
-        sums = np.stack([np.bincount(owner, good * values[node, k], minlength=len(patches))
-                         for k in range(values.shape[1])], 1)
-        have = weight > 0
-        mean = sums / np.maximum(weight, 1)[:, None]
-        area = np.where(have[owner], patches.areas[owner], 0.0)
-        total = np.bincount(node, area, minlength=q)
-        spread = np.stack([np.bincount(node, area * mean[owner, k], minlength=q) for k in range(values.shape[1])], 1)
-        filled = ~valid & (total > 0)
-        values[filled] = spread[filled] / total[filled, None]
-        valid = valid | filled
-    return values
 
 
 def node_direct(geometry: PatchGeometry, lights: DirectLights, points: np.ndarray, frames: NodeFrames,
@@ -225,15 +185,14 @@ def gather_matrix(geometry: PatchGeometry, frames: NodeFrames, rays: int, seed: 
     return BlockMatrix(run, run.keep(gather_block, jobs, tick), len(frames))
 
 
-def gathered_points(matrix) -> tuple[np.ndarray, np.ndarray]:
-    """Where each node of a gather matrix gathered, (q, 3), and which are buried, (q,),
-    fetched without the rows."""
+def gathered_points(matrix) -> np.ndarray:
+    """Where each node of a gather matrix gathered, (q, 3), fetched without the rows."""
     from .matrix import block_points
 
-    points, buried = np.zeros((matrix.size, 3)), np.zeros(matrix.size, bool)
-    for start, stop, part, flags in matrix.run(block_points, [(h,) for h in matrix.handles]):
-        points[start:stop], buried[start:stop] = part, flags
-    return points, buried
+    points = np.zeros((matrix.size, 3))
+    for start, stop, part in matrix.run(block_points, [(h,) for h in matrix.handles]):
+        points[start:stop] = part
+    return points
 
 
 def direct(geometry: PatchGeometry, lights: DirectLights, found: GatherMap, seed: int = 0,

@@ -35,9 +35,9 @@ def block_product(vectors: np.ndarray, *blocks) -> list[np.ndarray]:
     return [block.product(vectors) for block in blocks]
 
 
-def block_points(block) -> tuple[int, int, np.ndarray, np.ndarray]:
-    """Job: where a gather block's nodes gathered: rows, points (r, 3) and buried (r,)."""
-    return block.start, block.stop, block.points, block.buried
+def block_points(block) -> tuple[int, int, np.ndarray]:
+    """Job: where a gather block's nodes gathered: rows and points (r, 3)."""
+    return block.start, block.stop, block.points
 
 
 def block_summary(block: FormFactorBlock) -> tuple[int, int, np.ndarray, int]:

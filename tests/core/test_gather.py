@@ -25,8 +25,7 @@ def test_a_lamp_over_a_plane_follows_the_inverse_square_cosine_law_at_every_node
     lights = DirectLights(plane.lamps, AreaEmitters.none(), AreaEmitters.none(), np.zeros(3))
     frames = gather.node_frames(patches)
     matrix = gather.gather_matrix(geometry, frames, rays=16)
-    points, buried = gather.gathered_points(matrix)
-    found = gather.GatherMap(frames, matrix, points, matrix.summaries()[0], buried, 16)
+    found = gather.GatherMap(frames, matrix, gather.gathered_points(matrix), matrix.summaries()[0], 16)
     irradiance = gather.irradiance(found, gather.direct(geometry, lights, found), np.zeros((len(patches), 3)),
                                    np.zeros(3))
     offset = np.array([0.3, -0.2, 1.5]) - found.points
@@ -118,19 +117,3 @@ def test_a_node_buried_in_another_object_gathers_from_inside_its_own_patches():
     outside = [n for n in corner if patches.node_positions[n, 0] < -0.45]
     for node in outside:
         assert np.allclose(rows.points[node], frames.points[node])
-
-
-def test_a_node_still_buried_takes_the_light_of_its_patches_other_corners():
-    """The floor under a box standing on it: corners inside the box stay buried from their
-    inner points too, and take their patches' visible corners' light instead of black."""
-    floor = [[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]]
-    box = samples._block_faces(np.array([[-1.5, -1.5, 1.0], [1.5, -1.5, 1.0], [1.5, 1.5, 1.0], [-1.5, 1.5, 1.0]]))
-    scene = Scene.from_polygons([np.array(floor, float)] + box, rho=(0.5,) * 3, two_sided=False, sky=np.ones(3))
-    result = bake(scene, BakeSettings(patch_size=1.0, method="sparse", gather_rays=64,
-                                      form_factors=FormFactorSettings(rays=64)))
-    buried = result.gather.buried
-    under = np.abs(result.patches.node_positions[:, :2]).max(axis=1) < 1.4
-    on_floor = np.abs(result.patches.node_positions[:, 2]) < 1e-9
-    assert buried[under & on_floor].all() and not buried[~under].any()
-    # no node of the floor is black: the buried ones show light of the visible floor nearby
-    assert result.node_irradiance[under & on_floor].min() > 0.2 * result.node_irradiance[~under & on_floor].mean()

@@ -71,6 +71,15 @@ def test_a_lone_emissive_plane_reports_its_strength(tmp_path):
         pytest.approx([1.5, 3.0, 0.75], rel=1e-9)
 
 
+def test_the_plan_is_printed_before_the_bake_starts(tmp_path, furnace):
+    done = blends.bake(furnace, "--patch-size", "0.34", "--no-cache", "-o", tmp_path / "out.blend")
+    assert done.returncode == 0, done.stderr
+    lines = done.stderr.splitlines()
+    plan = next(i for i, line in enumerate(lines) if "method sparse (auto)" in line)
+    first_job = next(i for i, line in enumerate(lines) if line.startswith("form factors:"))
+    assert plan < first_job and "MiB of the" in lines[plan] and "memory budget" in lines[plan]
+
+
 def test_changing_only_colours_reuses_the_form_factors(tmp_path, furnace):
     cache = tmp_path / "cache"
     first = blends.bake(furnace, "--patch-size", "0.34", "--report", tmp_path / "a.json", "--cache", cache)
@@ -173,6 +182,11 @@ def test_bad_scenes_fail_with_one_clear_line_and_write_nothing(tmp_path, build, 
     (["FURNACE", "-o", "/proc/goral/out.blend"], "goral: error: cannot write /proc/goral/out.blend"),
     (["FURNACE", "--render", "view.tiff"], "goral: error: --render view.tiff: use a .exr"),
     (["FURNACE", "--resolution", "wide"], "goral: error: argument --resolution"),
+    (["FURNACE", "--memory-budget", "lots"], "goral: error: argument --memory-budget: memory size must look like"),
+    (["FURNACE", "--rays", "0"], "goral: error: --rays must be at least 1, got 0"),
+    (["FURNACE", "--method", "dense", "--solver", "lu", "--patch-size", "0.01", "--memory-budget", "1GiB"],
+     "goral: error: 60000 patches by the dense method need about"),  # ≥ 28 bytes × 60000² ≈ 94 GiB
+    (["FURNACE", "--method", "sparse", "--solver", "lu"], "goral: error: the sparse method solves by Jacobi"),
 ])
 def test_bad_command_lines_exit_2(tmp_path, furnace, arguments, message):
     (tmp_path / "notes.txt").write_text("not a scene")
