@@ -50,12 +50,18 @@ class Here:
                 if on_done is not None:
                     on_done(done)
             return results
-        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(threads) as pool:
-            futures = [pool.submit(function, *arguments) for arguments in jobs]
-            for done, _ in enumerate(as_completed(futures), 1):
-                if on_done is not None:
-                    on_done(done)
-            return [future.result() for future in futures]
+        pool = ThreadPoolExecutor(threads)
+        try:
+            with threadpool_limits(limits=1, user_api="blas"):
+                futures = [pool.submit(function, *arguments) for arguments in jobs]
+                for done, future in enumerate(as_completed(futures), 1):
+                    future.result()  # a failed job stops the stage now
+                    if on_done is not None:
+                        on_done(done)
+                return [future.result() for future in futures]
+        finally:
+            # Ctrl-C or a failure: jobs not started are dropped, not run to the end of the stage.
+            pool.shutdown(wait=True, cancel_futures=True)
 
     keep = __call__
 
