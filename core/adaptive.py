@@ -81,11 +81,3 @@ def split(checked: CheckedScene, patches: Patches, chosen: np.ndarray) -> Patche
     face = np.concatenate(faces)
     order = np.argsort(face, kind="stable")     # patches of a face together, as subdivide makes them
     return _with_back_sides(checked, np.concatenate(parts)[order], face[order], np.concatenate(triangles)[order])
-
-
-def same_elements(checked: CheckedScene, patches: Patches) -> Patches:
-    """The same elements as ``patches`` (refined or not), with the materials of ``checked``:
-    a re-solve of a refined bake keeps its elements, so its form factors stay valid."""
-    front = np.flatnonzero(patches.side > 0)
-    pieces = np.concatenate([patches.corners, patches.uv], axis=2)[front]
-    return _with_back_sides(checked, pieces, patches.face[front], patches.is_triangle[front])

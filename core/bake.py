@@ -319,20 +319,19 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     """
     clock = time.perf_counter()
     checked = check(scene)
-    refined = reuse is not None and reuse.elements["final"] != reuse.elements["initial"]
-    if reuse is not None and same_geometry(reuse.checked.scene, scene) and reuse.settings.patch_size == settings.patch_size:
+    kept = (reuse is not None and same_geometry(reuse.checked.scene, scene)
+            and reuse.settings.patch_size == settings.patch_size)
+    if kept:
         # A re-solve keeps the earlier bake's elements (refined or not), so its F stays valid;
-        # only their materials are read anew, without subdividing again.
-        patches = recoloured(reuse.patches, checked)
-    elif refined:
-        patches = adaptive.same_elements(checked, reuse.patches)
+        # only their materials are read anew, without subdividing or refining again.
+        patches, initial = recoloured(reuse.patches, checked), reuse.elements["initial"]
     else:
         patches = subdivide(checked, settings.patch_size)
-    initial = reuse.elements["initial"] if refined else len(patches)
+        initial = len(patches)
     result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
                             time.perf_counter() - clock)
     budget = settings.element_budget or 4 * initial
-    for _ in range(0 if refined else settings.refine_passes):
+    for _ in range(0 if kept else settings.refine_passes):
         finer = adaptive.refine(checked, result.patches, result.node_irradiance, settings.refine_threshold,
                                 settings.patch_size / 8, budget)
         if finer is None:

@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import sparse
+from . import kernels, sparse
 from .geometry import PatchGeometry
 from .lighting import DirectLights
 from .patches import Patches
-from .sampling import cosine_directions, job_rng, shuffled_strata
+from .sampling import job_rng
 from .sparse import SparseBlock
 
 # Nodes are moved this share of the way towards the centre of their patches before
@@ -132,36 +132,48 @@ def gather_block(geometry: PatchGeometry, frames: NodeFrames, start: int, stop: 
                  seed: int) -> GatherRows:
     """Job: which patches the cosine-weighted rays of nodes ``start:stop`` land on, sparse.
 
-    A pure function of its inputs (random stream keyed by the nodes). A buried node casts
-    its rays once more from its inner point, with the stream's next numbers.
+    A pure function of its inputs (random numbers keyed by the seed and each node). A
+    buried node casts its rays once more from its inner point, with a stream of its own.
     """
-    rng = job_rng(seed, start, stop, 3)
     before = geometry.tracer.rays_cast
     per_axis = max(1, int(round(np.sqrt(rays))))
     nodes = np.arange(start, stop)
     points = frames.points[nodes].copy()
-    landed, escaped, back = _cast(geometry, points, frames.normals[nodes], frames.patch[nodes], per_axis, rng)
-    buried = np.flatnonzero(back.mean(axis=1) > BURIED)
-    if len(buried):
-        points[buried] = frames.inner[nodes[buried]]
-        again = _cast(geometry, points[buried], frames.normals[nodes[buried]], frames.patch[nodes[buried]],
-                      per_axis, rng)
-        landed[buried], escaped[buried] = again[0], again[1]
-    rows = sparse.tally(landed, len(geometry.patches), escaped, geometry.tracer.rays_cast - before, start)
+    first = _cast(geometry, points, frames.normals[nodes], frames.patch[nodes], nodes, per_axis,
+                  kernels.stream_key(seed, 3))
+    buried = np.flatnonzero(first[4] > BURIED)
+    if len(buried) == 0:
+        return GatherRows(sparse.joined([first], start, len(geometry.patches), geometry.tracer.rays_cast - before),
+                          points)
+    points[buried] = frames.inner[nodes[buried]]
+    again = _cast(geometry, points[buried], frames.normals[nodes[buried]], frames.patch[nodes[buried]],
+                  nodes[buried], per_axis, kernels.stream_key(seed, 3, 1))
+    rows = sparse.joined([_replace_rows(first, again, buried)], start, len(geometry.patches),
+                         geometry.tracer.rays_cast - before)
     return GatherRows(rows, points)
 
 
-def _cast(geometry, points, normals, patch, per_axis, rng):
-    """Rays from points: the patch each lands on (r, m), whether it escaped, whether it
-    hit the back of a face."""
-    r, count = len(points), per_axis * per_axis
-    origins = np.repeat(points + geometry.lift(patch)[:, None] * normals, count, axis=0)
-    directions = cosine_directions(normals[:, None], shuffled_strata(r, per_axis, rng)).reshape(-1, 3)
+def _cast(geometry, points, normals, patch, nodes, per_axis, key):
+    """The rows of points' rays: (indptr, indices, values, escape, share hitting backs)."""
+    origins, directions = kernels.point_rays(points, normals, geometry.lift(patch), nodes, per_axis, key)
     hits = geometry.tracer.first_hits(origins, directions)
-    landed = geometry.hit_patches(directions, hits)
-    front = geometry.triangle_patch[np.maximum(hits, 0)]
-    back = (hits >= 0) & (np.einsum("kd,kd->k", directions, geometry.patches.normals[front]) > 0)
-    return landed.reshape(r, count), (hits < 0).reshape(r, count), back.reshape(r, count)
+    patches = geometry.patches
+    return kernels.tally(hits, directions, geometry.triangle_patch, patches.normals, patches.twin,
+                         len(points), per_axis * per_axis, len(patches))
+
+
+def _replace_rows(rows, others, chosen):
+    """Rows with rows ``chosen`` taken from ``others`` (one per chosen row, in order)."""
+    indptr, indices, values, escape = rows[:4]
+    lengths = np.diff(indptr)
+    starts = indptr[:-1].copy()
+    lengths[chosen] = np.diff(others[0])
+    starts[chosen] = others[0][:-1] + len(indices)             # into the concatenation below
+    pool_indices, pool_values = np.concatenate([indices, others[1]]), np.concatenate([values, others[2]])
+    take = np.repeat(starts - np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths) + np.arange(lengths.sum())
+    escape = escape.copy()
+    escape[chosen] = others[3]
+    return (np.concatenate([[0], np.cumsum(lengths)]), pool_indices[take], pool_values[take], escape)
 
 
 def node_direct(geometry: PatchGeometry, lights: DirectLights, points: np.ndarray, frames: NodeFrames,

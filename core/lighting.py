@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
-
+import hashlib
 from dataclasses import dataclass
+
+import numpy as np
 
 from .formfactors import point_to_polygons
 from .geometry import PatchGeometry
@@ -221,8 +222,6 @@ class DirectLights:
 
     def fingerprint(self) -> str:
         """A digest of everything these lights are: equal digests give equal light."""
-        import hashlib
-
         digest = hashlib.sha256(str(self.shadow_rays).encode())
         for value in (*vars(self.lamps).values(), *vars(self.area).values(), *vars(self.faces).values(), self.sky):
             array = np.asarray(value if value is not None else [])

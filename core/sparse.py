@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import csr_array
 
-from .formfactors import RAY_CHUNK, FormFactorSettings, hemisphere_rays
+from . import kernels
+from .formfactors import RAY_CHUNK, FormFactorSettings
 from .geometry import PatchGeometry
-from .sampling import job_rng
 
 # Bytes per stored entry: a float32 value and an int32 column.
 ENTRY_BYTES = 8
@@ -73,38 +73,31 @@ def compute_block(geometry: PatchGeometry, start: int, stop: int,
     A pure function of its inputs: the random stream is keyed by the seed and the rows.
     """
     n = len(geometry.patches)
-    rng = job_rng(settings.seed, start, stop, 7)
+    patches = geometry.patches
+    key = kernels.stream_key(settings.seed, 7)
     before = geometry.tracer.rays_cast
     per_axis = max(1, int(round(np.sqrt(settings.rays))))
+    count = per_axis * per_axis
     rows = np.arange(start, stop)
-    chunk_rows = max(1, RAY_CHUNK // (per_axis * per_axis))
-    landed, escaped = [], []
+    chunk_rows = max(1, RAY_CHUNK // count)
+    parts = []
     for lo in range(0, len(rows), chunk_rows):
         part = rows[lo:lo + chunk_rows]
-        origins, directions = hemisphere_rays(geometry, part, per_axis, rng)
+        origins, directions = kernels.patch_rays(patches.corners, patches.is_triangle, patches.normals,
+                                                 geometry.lift(part), part, per_axis, key)
         hits = geometry.tracer.first_hits(origins, directions)
-        landed.append(geometry.hit_patches(directions, hits).reshape(len(part), -1))
-        escaped.append((hits < 0).reshape(len(part), -1))
-    return tally(np.concatenate(landed), n, np.concatenate(escaped), geometry.tracer.rays_cast - before, start)
+        parts.append(kernels.tally(hits, directions, geometry.triangle_patch, patches.normals, patches.twin,
+                                   len(part), count, n))
+    return joined(parts, start, n, geometry.tracer.rays_cast - before)
 
 
-def tally(landed: np.ndarray, columns: int, escaped: np.ndarray, rays: int, start: int) -> SparseBlock:
-    """Rows from where each row's rays landed: F[i, j] = share of i's rays landing on j.
-
-    Parameters
-    ----------
-    landed : (r, m) int64, the patch each of a row's m rays landed on, -1 for none
-    escaped : (r, m) bool, the rays that reached the sky
-    """
-    r, m = landed.shape
-    local = np.repeat(np.arange(r), m)
-    flat = landed.reshape(-1)
-    on = flat >= 0
-    keys, counts = np.unique(local[on] * columns + flat[on], return_counts=True)
-    indptr = np.zeros(r + 1, np.int64)
-    indptr[1:] = np.cumsum(np.bincount(keys // columns, minlength=r))
-    return SparseBlock(start, start + r, columns, indptr, (keys % columns).astype(np.int32),
-                       (counts / m).astype(np.float32), escaped.mean(axis=1).astype(np.float32), rays)
+def joined(parts: list, start: int, columns: int, rays: int) -> SparseBlock:
+    """One block from consecutive pieces of rows, each (indptr, indices, values, escape, …)."""
+    offsets = np.cumsum([0] + [len(part[1]) for part in parts])
+    indptr = np.concatenate([np.zeros(1, np.int64)] + [part[0][1:] + offset for part, offset in zip(parts, offsets)])
+    return SparseBlock(start, start + len(indptr) - 1, columns, indptr,
+                       np.concatenate([part[1] for part in parts]), np.concatenate([part[2] for part in parts]),
+                       np.concatenate([part[3] for part in parts]), rays)
 
 
 def estimated_bytes(patch_count: int, settings: FormFactorSettings) -> int:

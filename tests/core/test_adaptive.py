@@ -82,3 +82,13 @@ def test_a_re_solve_of_a_refined_bake_keeps_its_elements():
     again = bake(dataclasses.replace(scene, rho=0.8 * scene.rho), settings, reuse=first)
     assert again.cache_status == "reused" and again.elements == first.elements
     assert np.array_equal(again.patches.corners, first.patches.corners)
+
+
+def test_a_moved_scene_is_refined_anew_not_given_an_earlier_bakes_elements():
+    settings = dataclasses.replace(SETTINGS, patch_size=0.5, refine_passes=1)
+    first = bake(shadowed_floor(), settings)
+    scene = shadowed_floor()
+    moved = dataclasses.replace(scene, vertices=scene.vertices + [0.0, 0.0, 0.01])
+    again = bake(moved, settings, reuse=first)
+    assert again.cache_status != "reused"
+    assert np.allclose(again.patches.corners[..., 2].min(), 0.01)      # its own, moved elements
