@@ -77,7 +77,6 @@ import json
 import math
 import os
 import shlex
-import subprocess
 import sys
 import tempfile
 import time
@@ -268,21 +267,9 @@ def bake_goral(blend: Path, quality: str, extra: list[str], out: Path, baked: Pa
     report.unlink(missing_ok=True)
     command = [sys.executable, "-m", "goral", "bake", str(blend), "-o", str(baked), "--quality", quality,
                "--report", str(report), "--no-cache", "--quiet", *extra]
-    clock = time.perf_counter()
-    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
-    wall = time.perf_counter() - clock
-    log.write_text(f"$ {shlex.join(command)}\n{done.stdout}{done.stderr}")
-    result = {"quality": quality, "command": shlex.join(command), "wall_seconds": wall,
-              "exit_code": done.returncode, "log": str(log)}
-    if done.returncode != 0:
-        lines = done.stderr.strip().splitlines()
-        result["failure"] = lines[-1] if lines else f"exit code {done.returncode}"
+    result, facts = cycles_compare.run_goral(command, quality, report, log)
+    if facts is None:
         return result
-    facts = json.loads(report.read_text())
-    stages = facts.get("stages", {})
-    result.update(report=str(report), patches=facts.get("patches"), elements=facts.get("elements"),
-                  method=facts.get("method"), rays=facts.get("rays"), stage_seconds=stages,
-                  stage_seconds_total=sum(stages.values()))
     bpy.ops.wm.open_mainfile(filepath=str(baked), load_ui=False)
     colours = {}
     for name, corners in expected.items():

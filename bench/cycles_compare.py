@@ -207,6 +207,27 @@ def read_exr(path: Path) -> np.ndarray:
     return np.asarray(pixels, np.float32)[..., :3]
 
 
+def run_goral(command: list[str], quality: str, report: Path, log: Path) -> tuple[dict, dict | None]:
+    """Run a Goral command, timed whole, its output kept in ``log``: the result's figures,
+    and the facts of its report (None, and a ``failure`` line in the result, if it failed)."""
+    clock = time.perf_counter()
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - clock
+    log.write_text(f"$ {shlex.join(command)}\n{done.stdout}{done.stderr}")
+    result = {"quality": quality, "command": shlex.join(command), "wall_seconds": wall,
+              "exit_code": done.returncode, "log": str(log)}
+    if done.returncode != 0:
+        lines = done.stderr.strip().splitlines()
+        result["failure"] = lines[-1] if lines else f"exit code {done.returncode}"
+        return result, None
+    facts = json.loads(report.read_text())
+    stages = facts.get("stages", {})
+    result.update(report=str(report), patches=facts.get("patches"), elements=facts.get("elements"),
+                  method=facts.get("method"), rays=facts.get("rays"), stage_seconds=stages,
+                  stage_seconds_total=sum(stages.values()))
+    return result, facts
+
+
 def bake_goral(scene: Path, quality: str, resolution: tuple[int, int], extra: list[str], out: Path) -> dict:
     """Bake and render with Goral's CLI; wall seconds, the report, and the image (or the failure)."""
     exr, report, log = (out / f"goral_{quality}{suffix}" for suffix in (".exr", "_report.json", ".log"))
@@ -216,20 +237,10 @@ def bake_goral(scene: Path, quality: str, resolution: tuple[int, int], extra: li
         command = [sys.executable, "-m", "goral", "bake", str(scene), "--render", str(exr),
                    "--quality", quality, "--resolution", "{}x{}".format(*resolution), "--no-cache",
                    "--report", str(report), "-o", str(Path(scratch, "baked.blend")), "--quiet", *extra]
-        clock = time.perf_counter()
-        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
-        wall = time.perf_counter() - clock
-    log.write_text(f"$ {shlex.join(command)}\n{done.stdout}{done.stderr}")
-    result = {"quality": quality, "command": shlex.join(command), "wall_seconds": wall,
-              "exit_code": done.returncode, "log": str(log)}
-    if done.returncode != 0:
-        lines = done.stderr.strip().splitlines()
-        result["failure"] = lines[-1] if lines else f"exit code {done.returncode}"
+        result, facts = run_goral(command, quality, report, log)
+    if facts is None:
         return result
-    facts = json.loads(report.read_text())
-    result.update(exr=str(exr), report=str(report), patches=facts.get("patches"),
-                  method=facts.get("method"), stage_seconds=facts.get("stages", {}),
-                  stage_seconds_total=sum(facts.get("stages", {}).values()))
+    result["exr"] = str(exr)
     result["image"] = read_exr(exr)
     return result
 

@@ -159,7 +159,7 @@ def _cast(geometry, points, normals, patch, nodes, per_axis, key):
     hits = geometry.tracer.first_hits(origins, directions)
     patches = geometry.patches
     return kernels.tally(hits, directions, geometry.triangle_patch, patches.normals, patches.twin,
-                         len(points), per_axis * per_axis, len(patches))
+                         len(points), per_axis * per_axis)
 
 
 def _replace_rows(rows, others, chosen):

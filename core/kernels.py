@@ -51,6 +51,19 @@ def _disk_to_hemisphere(u, v):
 
 
 @njit(cache=True, inline="always")
+def _store_direction(directions, out, stratum, per_axis, jitter_u, jitter_v, n, frame):
+    """Write to ``directions[out]`` the cosine-weighted direction of a jittered point in
+    stratum ``stratum`` of the unit square, in the frame (t, b) about unit normal n."""
+    u = ((stratum // per_axis) + jitter_u) / per_axis
+    v = ((stratum % per_axis) + jitter_v) / per_axis
+    x, y, z = _disk_to_hemisphere(u, v)
+    tx, ty, tz, bx, by, bz = frame
+    directions[out, 0] = x * tx + y * bx + z * n[0]
+    directions[out, 1] = x * ty + y * by + z * n[1]
+    directions[out, 2] = x * tz + y * bz + z * n[2]
+
+
+@njit(cache=True, inline="always")
 def _frame(nx, ny, nz):
     """Two unit tangents (t, b) with (t, b, n) right-handed, as sampling.tangent_frames."""
     if abs(nx) < 0.9:
@@ -92,8 +105,8 @@ def patch_rays(corners, is_triangle, normals, lift, rows, per_axis, key):
         for k in range(count - 1, 0, -1):           # Fisher–Yates with the row's own numbers
             j = int(_uniforms(key, patch, k, 3)[0] * (k + 1))
             order[k], order[j] = order[j], order[k]
-        nx, ny, nz = normals[patch, 0], normals[patch, 1], normals[patch, 2]
-        tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
+        n = normals[patch]
+        frame = _frame(n[0], n[1], n[2])
         c = corners[patch]
         for k in range(count):
             jitter_s, jitter_t = _uniforms(key, patch, k, 0)
@@ -108,23 +121,17 @@ def patch_rays(corners, is_triangle, normals, lift, rows, per_axis, key):
             for d in range(3):
                 origins[out, d] = (w0 * c[0, d] + w1 * c[1, d] + w2 * c[2, d] + w3 * c[3, d]
                                    + lift[i] * normals[patch, d])
-            m = order[k]
             jitter_u, jitter_v = _uniforms(key, patch, k, 1)
-            u = ((m // per_axis) + jitter_u) / per_axis
-            v = ((m % per_axis) + jitter_v) / per_axis
-            x, y, z = _disk_to_hemisphere(u, v)
-            directions[out, 0] = x * tx + y * bx + z * nx
-            directions[out, 1] = x * ty + y * by + z * ny
-            directions[out, 2] = x * tz + y * bz + z * nz
+            _store_direction(directions, out, order[k], per_axis, jitter_u, jitter_v, n, frame)
     return origins, directions
 
 
 @njit(cache=True, nogil=True)
-def tally(hits, directions, triangle_patch, normals, twin, rows_count, per_row, columns):
+def tally(hits, directions, triangle_patch, normals, twin, rows_count, per_row):
     """Rows of shares from the triangle each ray hit (Embree's primID, -1 for none).
 
     A ray landing on a face's front counts for that patch, one landing on its back for the
-    back twin (nothing for a one-sided face); ``columns`` patches in all.
+    back twin (nothing for a one-sided face).
 
     Returns
     -------
@@ -183,19 +190,14 @@ def point_rays(points, normals, lift, nodes, per_axis, key):
     origins = np.empty((len(points) * count, 3), np.float32)
     directions = np.empty((len(points) * count, 3), np.float32)
     for i in range(len(points)):
-        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
+        n = normals[i]
+        frame = _frame(n[0], n[1], n[2])
         for k in range(count):
             out = i * count + k
             for d in range(3):
-                origins[out, d] = points[i, d] + lift[i] * normals[i, d]
+                origins[out, d] = points[i, d] + lift[i] * n[d]
             jitter_u, jitter_v = _uniforms(key, nodes[i], k, 0)
-            u = ((k // per_axis) + jitter_u) / per_axis
-            v = ((k % per_axis) + jitter_v) / per_axis
-            x, y, z = _disk_to_hemisphere(u, v)
-            directions[out, 0] = x * tx + y * bx + z * nx
-            directions[out, 1] = x * ty + y * by + z * ny
-            directions[out, 2] = x * tz + y * bz + z * nz
+            _store_direction(directions, out, k, per_axis, jitter_u, jitter_v, n, frame)
     return origins, directions
 
 

@@ -87,7 +87,7 @@ def compute_block(geometry: PatchGeometry, start: int, stop: int,
                                                  geometry.lift(part), part, per_axis, key)
         hits = geometry.tracer.first_hits(origins, directions)
         parts.append(kernels.tally(hits, directions, geometry.triangle_patch, patches.normals, patches.twin,
-                                   len(part), count, n))
+                                   len(part), count))
     return joined(parts, start, n, geometry.tracer.rays_cast - before)
 
 

@@ -59,7 +59,7 @@ def test_the_tally_counts_every_ray_once(geometry):
                                              kernels.stream_key(0, 7))
     hits = geometry.tracer.first_hits(origins, directions)
     indptr, indices, values, escape, back = kernels.tally(hits, directions, geometry.triangle_patch, p.normals,
-                                                          p.twin, len(rows), 64, len(p))
+                                                          p.twin, len(rows), 64)
     landed = geometry.hit_patches(directions.astype(float), hits).reshape(len(rows), 64)
     for i in range(len(rows)):
         expected = np.bincount(landed[i][landed[i] >= 0], minlength=len(p)) / 64
