@@ -10,9 +10,11 @@ here), each solved to 1e-8. Every method runs twice, the table quotes the faster
 Then the ray throughput of the sparse form-factor stage and of the final gather's rows
 against raw Embree on the very same rays: one single-threaded run of each with the
 tracer's EmbreeScene replaced by bench/rays.py's recorder, which times every ``run``
-call; the stage's rays/s over Embree's own rays/s inside those calls.
+call; the stage's rays/s over Embree's own rays/s inside those calls. The compiled
+kernels are loaded and the BVH built before the clock starts.
 
     .venv/bin/python bench/methods.py --out out/bench/methods
+    .venv/bin/python bench/methods.py --scenes --out out/bench/rays     # the throughput alone
 """
 
 from __future__ import annotations
@@ -78,8 +80,10 @@ def throughput(size: float, rays: int = 256) -> dict:
         geometry = PatchGeometry(patches)
         geometry.tracer._scene = recorder = RecordingScene(geometry.tracer._scene)
         geometry.tracer._scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32))  # build the BVH
-        recorder.seconds, recorder.calls = 0.0, []
         settings = FormFactorSettings(method="hemisphere", rays=rays)
+        sparse.compute_block(geometry, 0, 1, settings)             # load the compiled kernels first
+        gather.gather_block(geometry, gather.node_frames(patches), 0, 1, rays, 0)
+        recorder.seconds, recorder.calls = 0.0, []
         clock = time.perf_counter()
         if stage == "sparse form factors":
             cast = sum(sparse.compute_block(geometry, lo, hi, settings).rays
@@ -101,7 +105,8 @@ def throughput(size: float, rays: int = 256) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "bench" / "methods")
-    parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    parser.add_argument("--scenes", nargs="*", default=list(SCENES), choices=list(SCENES),
+                        help="scenes of the method comparison; none for the ray throughput alone")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -26,7 +26,7 @@ JOB_RAYS = 1 << 18         # hemisphere: rays (rows × rays per patch)
 PRODUCT_ROWS = 8
 # Raised whenever the same settings start to give other numbers (chunk sizes order the
 # random draws), so that cached form factors of an older engine are not taken for ours.
-REVISION = 3
+REVISION = 4
 
 
 @dataclass(frozen=True)

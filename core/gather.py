@@ -155,11 +155,17 @@ def gather_block(geometry: PatchGeometry, frames: NodeFrames, start: int, stop: 
 
 def _cast(geometry, points, normals, patch, nodes, per_axis, key):
     """The rows of points' rays: (indptr, indices, values, escape, share hitting backs)."""
-    origins, directions = kernels.point_rays(points, normals, geometry.lift(patch), nodes, per_axis, key)
-    hits = geometry.tracer.first_hits(origins, directions)
-    patches = geometry.patches
-    return kernels.tally(hits, directions, geometry.triangle_patch, patches.normals, patches.twin,
-                         len(points), per_axis * per_axis)
+    patches, count = geometry.patches, per_axis * per_axis
+    step = max(1, sparse.RAY_BATCH // count)
+    parts = []
+    for lo in range(0, len(points), step):
+        part = slice(lo, lo + step)
+        origins, directions = kernels.point_rays(points[part], normals[part], geometry.lift(patch[part]),
+                                                 nodes[part], per_axis, key)
+        hits = geometry.tracer.first_hits(origins, directions)
+        parts.append(kernels.tally(hits, directions, geometry.triangle_patch, patches.normals, patches.twin,
+                                   len(origins) // count, count))
+    return sparse.stacked(parts)
 
 
 def _replace_rows(rows, others, chosen):

@@ -5,6 +5,11 @@ front/back test and the per-row tally — took 60 % of the sparse form-factor st
 kernels do that work in one pass each, in float32 where Embree reads it. Random numbers
 come from a counter-based hash of (seed, stream, row, sample), so every ray is a pure
 function of its identity: any block, worker or retry that makes it makes the same bits.
+
+What keeps them near Embree's own speed (bench/methods.py): one hash per row and one
+per pair of numbers, no library trigonometry (a short series on a quarter turn), selects
+instead of branches where the choice is a coin toss, and no sorting in the tally. No
+fast-math: plain IEEE arithmetic gives the same bits on every x86-64 and ARM worker.
 """
 
 from __future__ import annotations
@@ -16,6 +21,9 @@ from numba import njit
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX2 = np.uint64(0x94D049BB133111EB)
+# Taylor coefficients of cos (x^2 … x^10) and sin (x^3 … x^11).
+_C2, _C4, _C6, _C8, _C10 = -1 / 2, 1 / 24, -1 / 720, 1 / 40320, -1 / 3628800
+_S3, _S5, _S7, _S9, _S11 = -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800
 
 
 @njit(cache=True, inline="always")
@@ -27,40 +35,78 @@ def _hash(x):
 
 
 @njit(cache=True, inline="always")
-def _uniforms(key, row, sample, dim):
+def _row_key(key, row):
+    """The stream of one row (patch or node) within the stream ``key``."""
+    return _hash(key ^ _hash(np.uint64(row)))
+
+
+@njit(cache=True, inline="always")
+def _uniforms(row_key, sample, dim):
     """Two uniform numbers in [0, 1) for one ray's pair of dimensions ``dim``: the two
-    32-bit halves of one hash of the ray's identity."""
-    h = _hash(key ^ _hash(np.uint64(row) * np.uint64(0x100000001B3) + np.uint64(sample * 4 + dim)))
+    32-bit halves of one hash of the ray's identity within its row."""
+    h = _hash(row_key + np.uint64(sample * 4 + dim))
     scale = 1.0 / 4294967296.0
     return (h >> np.uint64(32)) * scale, (h & np.uint64(0xFFFFFFFF)) * scale
 
 
 @njit(cache=True, inline="always")
+def _cos_sin(angle):
+    """cos and sin of |angle| <= π/4 by their Taylor series to the 10th and 11th power
+    (error < 3e-10, far below float32's): Horner's rule on constant coefficients, no
+    division and no library call."""
+    a2 = angle * angle
+    c = 1.0 + a2 * (_C2 + a2 * (_C4 + a2 * (_C6 + a2 * (_C8 + a2 * _C10))))
+    s = angle * (1.0 + a2 * (_S3 + a2 * (_S5 + a2 * (_S7 + a2 * (_S9 + a2 * _S11)))))
+    return c, s
+
+
+@njit(cache=True, inline="always")
 def _disk_to_hemisphere(u, v):
     """Shirley's concentric map of the unit square to the disk, lifted to a cosine-weighted
-    direction (x, y, z) about +z."""
+    direction (x, y, z) about +z.
+
+    Its two wedges are φ = π/4·b/a and φ = π/2 − π/4·a/b; the second is the first with
+    cos and sin swapped, so both take one angle within a quarter turn, chosen by selects.
+    """
     a, b = 2.0 * u - 1.0, 2.0 * v - 1.0
-    if a == 0.0 and b == 0.0:
-        return 0.0, 0.0, 1.0
-    if abs(a) > abs(b):
-        r, phi = a, np.pi / 4 * (b / a)
-    else:
-        r, phi = b, np.pi / 2 - np.pi / 4 * (a / b)
-    x, y = r * np.cos(phi), r * np.sin(phi)
+    wide = abs(a) > abs(b)
+    r = a if wide else b
+    other = b if wide else a
+    c, s = _cos_sin(np.pi / 4 * other / (r if r != 0.0 else 1.0))
+    x = r * (c if wide else s)
+    y = r * (s if wide else c)
     return x, y, np.sqrt(max(0.0, 1.0 - x * x - y * y))
 
 
 @njit(cache=True, inline="always")
-def _store_direction(directions, out, stratum, per_axis, jitter_u, jitter_v, n, frame):
+def _store_direction(directions, out, column, row, inverse, jitter_u, jitter_v, n, frame):
     """Write to ``directions[out]`` the cosine-weighted direction of a jittered point in
-    stratum ``stratum`` of the unit square, in the frame (t, b) about unit normal n."""
-    u = ((stratum // per_axis) + jitter_u) / per_axis
-    v = ((stratum % per_axis) + jitter_v) / per_axis
+    stratum (column, row) of the unit square, cut ``1 / inverse`` times along each side,
+    in the frame (t, b) about unit normal n."""
+    u = (column + jitter_u) * inverse
+    v = (row + jitter_v) * inverse
     x, y, z = _disk_to_hemisphere(u, v)
     tx, ty, tz, bx, by, bz = frame
     directions[out, 0] = x * tx + y * bx + z * n[0]
     directions[out, 1] = x * ty + y * by + z * n[1]
     directions[out, 2] = x * tz + y * bz + z * n[2]
+
+
+@njit(cache=True, inline="always")
+def _strata(per_axis):
+    """Column and row of each of the per_axis² strata of the unit square, looked up rather
+    than divided out for every ray."""
+    count = per_axis * per_axis
+    column, row = np.empty(count, np.int64), np.empty(count, np.int64)
+    for k in range(count):
+        column[k], row[k] = k // per_axis, k % per_axis
+    return column, row
+
+
+@njit(cache=True, inline="always")
+def _lifted(point, lift, n):
+    """``point`` moved ``lift`` along n, as a tuple."""
+    return point[0] + lift * n[0], point[1] + lift * n[1], point[2] + lift * n[2]
 
 
 @njit(cache=True, inline="always")
@@ -98,31 +144,38 @@ def patch_rays(corners, is_triangle, normals, lift, rows, per_axis, key):
     origins = np.empty((len(rows) * count, 3), np.float32)
     directions = np.empty((len(rows) * count, 3), np.float32)
     order = np.empty(count, np.int64)
+    inverse = 1.0 / per_axis
+    column, row = _strata(per_axis)
     for i in range(len(rows)):
         patch = rows[i]
+        stream = _row_key(key, patch)
         for k in range(count):
             order[k] = k
         for k in range(count - 1, 0, -1):           # Fisher–Yates with the row's own numbers
-            j = int(_uniforms(key, patch, k, 3)[0] * (k + 1))
+            j = int(_uniforms(stream, k, 3)[0] * (k + 1))
             order[k], order[j] = order[j], order[k]
-        n = normals[patch]
+        n = (normals[patch, 0], normals[patch, 1], normals[patch, 2])
         frame = _frame(n[0], n[1], n[2])
-        c = corners[patch]
+        # The corners lifted off the patch (the weights sum to one), held as values.
+        c, up = corners[patch], lift[i]
+        p0, p1, p2, p3 = _lifted(c[0], up, n), _lifted(c[1], up, n), _lifted(c[2], up, n), _lifted(c[3], up, n)
+        triangle = is_triangle[patch]
         for k in range(count):
-            jitter_s, jitter_t = _uniforms(key, patch, k, 0)
-            s = ((k // per_axis) + jitter_s) / per_axis
-            t = ((k % per_axis) + jitter_t) / per_axis
-            if is_triangle[patch]:
-                root = np.sqrt(s)
-                w0, w1, w2, w3 = 1.0 - root, root * (1.0 - t), root * t, 0.0
-            else:
-                w0, w1, w2, w3 = (1 - s) * (1 - t), s * (1 - t), s * t, (1 - s) * t
+            jitter_s, jitter_t = _uniforms(stream, k, 0)
+            s = (column[k] + jitter_s) * inverse
+            t = (row[k] + jitter_t) * inverse
+            root = np.sqrt(s)                         # selects, not branches: the loop vectorises
+            w0 = 1.0 - root if triangle else (1 - s) * (1 - t)
+            w1 = root * (1.0 - t) if triangle else s * (1 - t)
+            w2 = root * t if triangle else s * t
+            w3 = 0.0 if triangle else (1 - s) * t
             out = i * count + k
             for d in range(3):
-                origins[out, d] = (w0 * c[0, d] + w1 * c[1, d] + w2 * c[2, d] + w3 * c[3, d]
-                                   + lift[i] * normals[patch, d])
-            jitter_u, jitter_v = _uniforms(key, patch, k, 1)
-            _store_direction(directions, out, order[k], per_axis, jitter_u, jitter_v, n, frame)
+                origins[out, d] = w0 * p0[d] + w1 * p1[d] + w2 * p2[d] + w3 * p3[d]
+            jitter_u, jitter_v = _uniforms(stream, k, 1)
+            stratum = order[k]                        # divided out: a second lookup was slower
+            _store_direction(directions, out, stratum // per_axis, stratum % per_axis, inverse,
+                             jitter_u, jitter_v, n, frame)
     return origins, directions
 
 
@@ -131,54 +184,50 @@ def tally(hits, directions, triangle_patch, normals, twin, rows_count, per_row):
     """Rows of shares from the triangle each ray hit (Embree's primID, -1 for none).
 
     A ray landing on a face's front counts for that patch, one landing on its back for the
-    back twin (nothing for a one-sided face).
+    back twin (nothing for a one-sided face). A row's columns come in the order its rays
+    first reached them (the same on every run; sorting them cost as much as the tally).
 
     Returns
     -------
     indptr (r + 1,) int64, indices (e,) int32, values (e,) float32, escape (r,) float32,
     back (r,) float32: share of each row's rays that hit the back of a face
     """
-    landed = np.empty(per_row, np.int64)
-    counts = np.zeros(rows_count, np.int64)
+    counts = np.zeros(len(normals), np.int32)       # rays of the current row per patch
+    touched = np.empty(per_row, np.int64)
     indices = np.empty(rows_count * per_row, np.int32)
     values = np.empty(rows_count * per_row, np.float32)
-    escape = np.zeros(rows_count, np.float32)
-    back = np.zeros(rows_count, np.float32)
-    filled = 0
+    escape = np.empty(rows_count, np.float32)
+    back = np.empty(rows_count, np.float32)
     indptr = np.zeros(rows_count + 1, np.int64)
+    filled = 0
     for i in range(rows_count):
-        seen = 0
+        seen = escaped = backs = 0
         for k in range(per_row):
             ray = i * per_row + k
             triangle = hits[ray]
             if triangle < 0:
-                escape[i] += 1.0
+                escaped += 1
                 continue
-            front = triangle_patch[triangle]
-            facing = (directions[ray, 0] * normals[front, 0] + directions[ray, 1] * normals[front, 1]
-                      + directions[ray, 2] * normals[front, 2])
-            if facing < 0:
-                landed[seen] = front
+            landed = triangle_patch[triangle]
+            facing = (directions[ray, 0] * normals[landed, 0] + directions[ray, 1] * normals[landed, 1]
+                      + directions[ray, 2] * normals[landed, 2])
+            if facing >= 0:
+                backs += 1
+                landed = twin[landed]
+                if landed < 0:
+                    continue
+            if counts[landed] == 0:
+                touched[seen] = landed
                 seen += 1
-            else:
-                back[i] += 1.0
-                if twin[front] >= 0:
-                    landed[seen] = twin[front]
-                    seen += 1
-        ordered = landed[:seen]
-        ordered.sort()
-        k = 0
-        while k < seen:
-            j = k
-            while j < seen and ordered[j] == ordered[k]:
-                j += 1
-            indices[filled] = ordered[k]
-            values[filled] = (j - k) / per_row
+            counts[landed] += 1
+        for k in range(seen):
+            indices[filled] = touched[k]
+            values[filled] = counts[touched[k]] / per_row
+            counts[touched[k]] = 0
             filled += 1
-            k = j
         indptr[i + 1] = filled
-        escape[i] /= per_row
-        back[i] /= per_row
+        escape[i] = escaped / per_row
+        back[i] = backs / per_row
     return indptr, indices[:filled].copy(), values[:filled].copy(), escape, back
 
 
@@ -189,15 +238,19 @@ def point_rays(points, normals, lift, nodes, per_axis, key):
     count = per_axis * per_axis
     origins = np.empty((len(points) * count, 3), np.float32)
     directions = np.empty((len(points) * count, 3), np.float32)
+    inverse = 1.0 / per_axis
+    column, row = _strata(per_axis)
     for i in range(len(points)):
-        n = normals[i]
+        stream = _row_key(key, nodes[i])
+        n = (normals[i, 0], normals[i, 1], normals[i, 2])   # held, not re-read after each store
         frame = _frame(n[0], n[1], n[2])
+        ox, oy, oz = (points[i, 0] + lift[i] * n[0], points[i, 1] + lift[i] * n[1],
+                      points[i, 2] + lift[i] * n[2])
         for k in range(count):
             out = i * count + k
-            for d in range(3):
-                origins[out, d] = points[i, d] + lift[i] * n[d]
-            jitter_u, jitter_v = _uniforms(key, nodes[i], k, 0)
-            _store_direction(directions, out, k, per_axis, jitter_u, jitter_v, n, frame)
+            origins[out, 0], origins[out, 1], origins[out, 2] = ox, oy, oz
+            jitter_u, jitter_v = _uniforms(stream, k, 0)
+            _store_direction(directions, out, column[k], row[k], inverse, jitter_u, jitter_v, n, frame)
     return origins, directions
 
 

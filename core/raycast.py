@@ -111,18 +111,19 @@ class Tracer:
         return blocked
 
     def first_hits(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
-        """The triangle each ray with a unit direction hits first, (k,) int64, -1 for none.
+        """The triangle each ray with a unit direction hits first, (k,) int32, -1 for none.
 
-        Asks Embree for the primitive alone, which is what form factors and the gather need.
+        Asks Embree for the primitive alone, which is what form factors and the gather need,
+        and hands back its own array (a copy to int64 cost a tenth of the tally).
         """
-        triangle = np.full(len(origins), -1, np.int64)
-        if self._empty:
-            return triangle
+        if self._empty or len(origins) == 0:
+            return np.full(len(origins), -1, np.int32)
+        parts = []
         for lo in range(0, len(origins), BATCH):
             sl = slice(lo, lo + BATCH)
-            triangle[sl] = self._scene.run(_f32(origins[sl]), _f32(directions[sl]))
-            self._count(len(triangle[sl]))
-        return triangle
+            parts.append(self._scene.run(_f32(origins[sl]), _f32(directions[sl])))
+            self._count(len(parts[-1]))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray,
                   skip: float | np.ndarray = 0.0) -> Hits:

@@ -16,11 +16,14 @@ import numpy as np
 from scipy.sparse import csr_array
 
 from . import kernels
-from .formfactors import RAY_CHUNK, FormFactorSettings
+from .formfactors import FormFactorSettings
 from .geometry import PatchGeometry
 
 # Bytes per stored entry: a float32 value and an int32 column.
 ENTRY_BYTES = 8
+# Rays given to Embree at once: over 10⁵ so a call's fixed cost vanishes, few enough
+# (3 MiB of rays) to stay in cache. Results do not depend on it: rays are keyed by row.
+RAY_BATCH = 1 << 17
 
 
 @dataclass(frozen=True)
@@ -32,7 +35,7 @@ class SparseBlock:
     start, stop : int, the rows
     size : int, n, the number of columns (patches)
     indptr : (stop - start + 1,) int64, row r's entries are ``indptr[r]:indptr[r + 1]``
-    indices : (e,) int32, columns, ascending within a row
+    indices : (e,) int32, columns (in the order the row's rays first reached them)
     values : (e,) float32, F[i, j]
     escape : (stop - start,) float32, share of the row's rays that reach the sky
     rays : int, rays cast to make the block
@@ -79,7 +82,7 @@ def compute_block(geometry: PatchGeometry, start: int, stop: int,
     per_axis = max(1, int(round(np.sqrt(settings.rays))))
     count = per_axis * per_axis
     rows = np.arange(start, stop)
-    chunk_rows = max(1, RAY_CHUNK // count)
+    chunk_rows = max(1, RAY_BATCH // count)
     parts = []
     for lo in range(0, len(rows), chunk_rows):
         part = rows[lo:lo + chunk_rows]
@@ -93,11 +96,16 @@ def compute_block(geometry: PatchGeometry, start: int, stop: int,
 
 def joined(parts: list, start: int, columns: int, rays: int) -> SparseBlock:
     """One block from consecutive pieces of rows, each (indptr, indices, values, escape, …)."""
+    indptr, indices, values, escape = stacked(parts)[:4]
+    return SparseBlock(start, start + len(indptr) - 1, columns, indptr, indices, values, escape, rays)
+
+
+def stacked(parts: list) -> tuple:
+    """Consecutive pieces of rows, each (indptr, indices, values, then per-row arrays), as
+    one such tuple."""
     offsets = np.cumsum([0] + [len(part[1]) for part in parts])
     indptr = np.concatenate([np.zeros(1, np.int64)] + [part[0][1:] + offset for part, offset in zip(parts, offsets)])
-    return SparseBlock(start, start + len(indptr) - 1, columns, indptr,
-                       np.concatenate([part[1] for part in parts]), np.concatenate([part[2] for part in parts]),
-                       np.concatenate([part[3] for part in parts]), rays)
+    return (indptr, *(np.concatenate([part[k] for part in parts]) for k in range(1, len(parts[0]))))
 
 
 def estimated_bytes(patch_count: int, settings: FormFactorSettings) -> int:

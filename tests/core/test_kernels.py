@@ -67,3 +67,20 @@ def test_the_tally_counts_every_ray_once(geometry):
         got[indices[indptr[i]:indptr[i + 1]]] = values[indptr[i]:indptr[i + 1]]
         assert np.allclose(got, expected)
         assert escape[i] == pytest.approx(np.mean(hits.reshape(len(rows), 64)[i] < 0))
+        assert len(np.unique(indices[indptr[i]:indptr[i + 1]])) == indptr[i + 1] - indptr[i]   # once each
+
+
+def test_the_quarter_turn_series_is_cosine_and_sine():
+    angle = np.linspace(-np.pi / 4, np.pi / 4, 2001)
+    cosine, sine = np.array([kernels._cos_sin(a) for a in angle]).T
+    assert np.abs(cosine - np.cos(angle)).max() < 1e-9 and np.abs(sine - np.sin(angle)).max() < 1e-9
+
+
+def test_the_disk_map_is_shirleys_concentric_map():
+    rng = np.random.default_rng(3)
+    for u, v in rng.random((500, 2)):
+        a, b = 2 * u - 1, 2 * v - 1
+        r, phi = (a, np.pi / 4 * b / a) if abs(a) > abs(b) else (b, np.pi / 2 - np.pi / 4 * a / b)
+        x, y, z = kernels._disk_to_hemisphere(u, v)
+        assert np.allclose([x, y], [r * np.cos(phi), r * np.sin(phi)], atol=1e-9)
+        assert z == pytest.approx(np.sqrt(max(0.0, 1 - x * x - y * y)))
