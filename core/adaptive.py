@@ -65,12 +65,14 @@ def split(checked: CheckedScene, patches: Patches, chosen: np.ndarray) -> Patche
     pieces = np.concatenate([patches.corners, patches.uv], axis=2)       # (p, 4, 5)
     keep = np.setdiff1d(front, chosen)
     parts, faces, triangles = [pieces[keep]], [patches.face[keep]], [patches.is_triangle[keep]]
+    covered = [patches.covered[keep]]
     quads = chosen[~patches.is_triangle[chosen]]
     if len(quads):
         children = np.einsum("gck,fkd->fgcd", _grid_weights(2, 2), pieces[quads]).reshape(-1, 4, 5)
         parts.append(children)
         faces.append(np.repeat(patches.face[quads], 4))
         triangles.append(np.zeros(len(children), bool))
+        covered.append(np.repeat(patches.covered[quads], 4))
     tris = chosen[patches.is_triangle[chosen]]
     if len(tris):
         children = np.einsum("gck,fkd->fgcd", _triangle_weights(2), pieces[tris][:, :3])
@@ -78,6 +80,8 @@ def split(checked: CheckedScene, patches: Patches, chosen: np.ndarray) -> Patche
         parts.append(children)
         faces.append(np.repeat(patches.face[tris], 4))
         triangles.append(np.ones(len(children), bool))
+        covered.append(np.repeat(patches.covered[tris], 4))
     face = np.concatenate(faces)
     order = np.argsort(face, kind="stable")     # patches of a face together, as subdivide makes them
-    return _with_back_sides(checked, np.concatenate(parts)[order], face[order], np.concatenate(triangles)[order])
+    return _with_back_sides(checked, np.concatenate(parts)[order], face[order], np.concatenate(triangles)[order],
+                            np.concatenate(covered)[order])

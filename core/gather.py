@@ -118,8 +118,24 @@ def node_frames(patches: Patches) -> NodeFrames:
     first = np.unique(node[largest], return_index=True)[1]
     patch = np.zeros(q, np.int64)
     patch[node[largest][first]] = owner[largest][first]
-    return NodeFrames(patches.node_positions + INSET * towards, patches.node_positions + INNER * towards,
+    inset = np.where(_on_outlines(patches, patch)[:, None], INNER, INSET)
+    return NodeFrames(patches.node_positions + inset * towards, patches.node_positions + INNER * towards,
                       normal / np.where(length > 0, length, 1), patch)
+
+
+def _on_outlines(patches: Patches, patch: np.ndarray) -> np.ndarray:
+    """Open nodes on the outline of something resting on their face (where a covered node
+    sits too), (q,) bool. They gather from INNER of the way in: at the outline itself a
+    node looks half into the lit gap under a hanging panel, or half under the box."""
+    covered = patches.covered[patch]
+    if not covered.any():
+        return covered
+    extent = max(float(np.ptp(patches.node_positions, axis=0).max()), 1e-9)
+    keys = np.round(patches.node_positions / (1e-7 * extent)).astype(np.int64)
+    place = np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1)
+    under = np.zeros(place.max() + 1, bool)
+    under[place[covered]] = True
+    return ~covered & under[place]
 
 
 def node_blocks(node_count: int, rays: int) -> list[tuple[int, int]]:

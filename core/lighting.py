@@ -101,6 +101,11 @@ def area_irradiance(emitters: AreaEmitters, points: np.ndarray, normals: np.ndar
             continue
         value = point_to_polygons(points, normals, np.broadcast_to(polygon, (k,) + polygon.shape),
                                   np.broadcast_to(normal, (k, 3)))
+        # Only points clearly in front of the emitter's plane: one in it (the other side of
+        # a two-sided emissive face, a coplanar neighbour) sees it edge-on, where the contour
+        # integral would count the whole polygon. "In it" is within half the lift that
+        # rays take off surfaces, the engine's precision.
+        value[(points - polygon[0]) @ normal <= 0.5 * (0.0 if lift is None else lift)] = 0.0
         seen = np.flatnonzero(value > 0)
         if geometry is not None and len(seen):
             uv = shuffled_strata(len(seen), per_axis, rng).reshape(-1, 2)

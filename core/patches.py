@@ -7,6 +7,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .contacts import split_at_contacts
 from .errors import SceneError
 from .polygons import triangulate
 from . import textures
@@ -39,6 +40,8 @@ class Patches:
     uv : (p, 4, 2) float64, texture coordinates of the corners (zero without UVs)
     texture : (p,) int64, the face's albedo texture, -1 for none (rho is then its mean)
     textures : the scene's textures, (h, w, 3) float32 linear or uint8 sRGB each (see Scene)
+    covered : (p,) bool, pieces under something resting on or hanging just off their face
+        (core/contacts.py); they share no shading node with the open pieces beside them
     """
 
     corners: np.ndarray
@@ -57,6 +60,7 @@ class Patches:
     uv: np.ndarray
     texture: np.ndarray
     textures: tuple
+    covered: np.ndarray
 
     def __len__(self) -> int:
         return len(self.areas)
@@ -156,8 +160,9 @@ def _map_square(c: np.ndarray, is_triangle: np.ndarray, uv: np.ndarray) -> np.nd
 def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
     """Cut every usable face into patches whose edges are at most about ``patch_size``.
 
-    Convex quads become grids of quads, everything else triangles split k×k; two-sided
-    faces get a back twin for every patch.
+    Convex quads become grids of quads, everything else triangles split k×k; patches are
+    then cut along the outlines of faces resting on or hanging just off them
+    (core/contacts.py); two-sided faces get a back twin for every patch.
     """
     if not np.isfinite(patch_size) or patch_size <= 0:
         raise SceneError(f"patch size must be a positive length in metres, got {patch_size}")
@@ -203,10 +208,11 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
     front = np.concatenate(pieces)
     face = np.concatenate(piece_face).astype(np.int64)
     is_triangle = np.concatenate(piece_tri)
-    return _with_back_sides(checked, front, face, is_triangle)
+    front, face, is_triangle, covered = split_at_contacts(front, face, is_triangle, checked, patch_size)
+    return _with_back_sides(checked, front, face, is_triangle, covered)
 
 
-def _with_back_sides(checked, front, face, is_triangle) -> Patches:
+def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     scene = checked.scene
     back = np.flatnonzero(scene.two_sided[face])
     order = np.where(is_triangle[back, None], BACK_ORDER_TRIANGLE, BACK_ORDER_QUAD)
@@ -219,18 +225,19 @@ def _with_back_sides(checked, front, face, is_triangle) -> Patches:
     side = np.concatenate([np.ones(count, np.int8), -np.ones(len(back), np.int8)])
     face = np.concatenate([face, face[back]])
     is_triangle = np.concatenate([is_triangle, is_triangle[back]])
+    covered = np.concatenate([covered, covered[back]])
     area_vectors = _patch_area_vectors(corners)
     areas = _length(area_vectors)
     normals = area_vectors / np.where(areas > 0, areas, 1)[:, None]
     centres = np.where(is_triangle[:, None], corners[:, :3].mean(axis=1), corners.mean(axis=1))
-    nodes, node_positions, corner_nodes = _weld_nodes(scene, corners, face, side)
+    nodes, node_positions, corner_nodes = _weld_nodes(scene, corners, face, side, covered)
     texture = np.full(len(face), -1, np.int64) if scene.face_texture is None else scene.face_texture[face]
     rho = scene.rho[face]
     for index, image in enumerate(scene.textures):
         rho = _texture_means(rho, texture == index, image, uv, is_triangle)
     return Patches(corners, is_triangle, centres, normals, areas, face, side, twin, rho,
                    scene.emission[face], nodes, node_positions, corner_nodes, uv, texture,
-                   tuple(scene.textures))
+                   tuple(scene.textures), covered)
 
 
 def same_geometry(one: Scene, other: Scene) -> bool:
@@ -263,18 +270,20 @@ def _texture_means(rho, chosen, image, uv, is_triangle, per_axis: int = 4) -> np
     return rho
 
 
-def _weld_nodes(scene, corners, face, side):
-    """Shared shading nodes: one per (surface, side, position), found by quantised position."""
+def _weld_nodes(scene, corners, face, side, covered):
+    """Shared shading nodes: one per (surface, side, covered or not, position), found by
+    quantised position. A scene corner takes the node of its face's open front pieces
+    there, or of covered ones where only they reach it."""
     extent = max(float(np.ptp(scene.vertices, axis=0).max()), 1e-9)
     step = 1e-7 * extent
     keys = np.concatenate([
-        np.repeat(np.stack([scene.surface[face], side], axis=1), 4, axis=0),
+        np.repeat(np.stack([scene.surface[face], 2 * side + covered], axis=1), 4, axis=0),   # side, covered
         np.round(corners.reshape(-1, 3) / step).astype(np.int64)], axis=1)
     corner_face = np.repeat(np.arange(scene.face_count), np.diff(scene.face_starts))
-    corner_keys = np.concatenate([
-        np.stack([scene.surface[corner_face], np.ones(len(corner_face), np.int64)], axis=1),
-        np.round(scene.vertices[scene.corner_vertices] / step).astype(np.int64)], axis=1)
-    unique, inverse = np.unique(np.concatenate([keys, corner_keys]), axis=0, return_inverse=True)
+    corner_keys = [np.concatenate([
+        np.stack([scene.surface[corner_face], np.full(len(corner_face), kind, np.int64)], axis=1),
+        np.round(scene.vertices[scene.corner_vertices] / step).astype(np.int64)], axis=1) for kind in (2, 3)]
+    unique, inverse = np.unique(np.concatenate([keys, *corner_keys]), axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     patch_ids = inverse[:len(keys)]
     used, nodes = np.unique(patch_ids, return_inverse=True)  # drop keys only scene corners have
@@ -282,7 +291,8 @@ def _weld_nodes(scene, corners, face, side):
     node_positions[nodes] = corners.reshape(-1, 3)
     lookup = np.full(len(unique), -1, np.int64)
     lookup[used] = np.arange(len(used))
-    corner_nodes = lookup[inverse[len(keys):]]  # -1 at corners of skipped faces
+    open_node, covered_node = lookup[inverse[len(keys):]].reshape(2, -1)
+    corner_nodes = np.where(open_node >= 0, open_node, covered_node)  # -1 at corners of skipped faces
     return nodes.reshape(-1, 4), node_positions, corner_nodes
 
 

@@ -1,0 +1,229 @@
+"""Faces cut along the outlines of what rests on them or hangs just off them (Baum et al. 1991).
+
+A patch is one value. Where a panel hangs a millimetre under a ceiling, or a box stands
+on a floor, the patches that straddle the outline mix two kinds of place: the covered
+part (lit through the gap at a millimetre, or buried under the box) and the open part.
+Constant over the patch, the covered part's light leaves from the open part into the
+room — the halo and the leak — or the open part is dimmed by the buried one. Cutting
+the patches along the outline of every nearly coplanar face within a small gap in front
+of them separates the two, so each piece sees what its own place sees.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .polygons import _convex_faces, triangulate
+from .scene import CheckedScene
+
+# Faces count as resting on (or hanging just off) each other when their planes are
+# within this share of the patch size and their normals within ~2.5°.
+GAP_SHARE = 0.01
+PARALLEL = 0.999
+# Pieces of less than this share of their patch's area are not kept apart (slivers of
+# rounding where an outline runs along a patch edge).
+SLIVER = 1e-6
+
+
+def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndarray,
+                      checked: CheckedScene, patch_size: float):
+    """The front pieces of a subdivision, cut along the outlines of contacting faces.
+
+    Parameters
+    ----------
+    pieces : (k, 4, d) float64, corners of each piece: position, then d − 3 attributes
+        interpolated along with it (texture coordinates); a triangle repeats its last
+    face : (k,) int64, the scene face of each piece; is_triangle : (k,) bool
+    checked : the scene; patch_size : metres
+
+    Returns
+    -------
+    pieces, face, is_triangle, in the same form; uncut pieces unchanged and in order,
+    each cut one replaced by its parts (quads and triangles);
+    covered : (k',) bool, the pieces under an outline
+    """
+    covers = _covers(checked, GAP_SHARE * patch_size)
+    covered = np.zeros(len(face), bool)
+    if not covers:
+        return pieces, face, is_triangle, covered
+    out_pieces, out_face, out_covered = [], [], []
+    kept = np.ones(len(face), bool)
+    for receiver, outlines in covers.items():
+        frame = _plane_frame(checked.normals[receiver])
+        flat_outlines = [_counter_clockwise(outline @ frame.T) for outline in outlines]
+        for index in np.flatnonzero(face == receiver):
+            polygon = pieces[index, :3 if is_triangle[index] else 4]
+            parts = _cut(polygon, flat_outlines, frame)
+            if len(parts) == 1:
+                covered[index] = _under(parts[0], flat_outlines, frame)
+                continue
+            kept[index] = False
+            area = _area(polygon[:, :3] @ frame.T)
+            for part in parts:
+                under = _under(part, flat_outlines, frame)
+                for small in _as_patches(part, frame, SLIVER * area):
+                    out_pieces.append(small)
+                    out_face.append(receiver)
+                    out_covered.append(under)
+    if not out_pieces:
+        return pieces, face, is_triangle, covered
+    triangle = np.array([len(p) == 3 for p in out_pieces])
+    padded = np.array([np.concatenate([p, p[-1:]]) if len(p) == 3 else p for p in out_pieces])
+    return (np.concatenate([pieces[kept], padded]), np.concatenate([face[kept], np.array(out_face, np.int64)]),
+            np.concatenate([is_triangle[kept], triangle]),
+            np.concatenate([covered[kept], np.array(out_covered, bool)]))
+
+
+def _covers(checked: CheckedScene, gap: float) -> dict[int, list[np.ndarray]]:
+    """For each face that something rests on or hangs off: the outlines, (m, 3) each, of
+    the faces within ``gap`` in front of it (or behind a two-sided one), nearly parallel."""
+    scene, normals = checked.scene, checked.normals
+    usable = np.flatnonzero(checked.usable)
+    starts, corners, vertices = scene.face_starts, scene.corner_vertices, scene.vertices
+    if len(usable) < 2:
+        return {}
+    positions = vertices[corners]
+    lows = np.minimum.reduceat(positions, starts[usable], axis=0)
+    highs = np.maximum.reduceat(positions, starts[usable], axis=0)
+    # Nearly parallel planes share a key: the normal with its sign made canonical, rounded.
+    sign = np.sign(normals[usable, np.abs(normals[usable]).argmax(axis=1)])
+    canonical = normals[usable] * sign[:, None]
+    offset = np.einsum("fd,fd->f", canonical, positions[starts[usable]])
+    keys = np.concatenate([np.round(canonical / 0.02).astype(np.int64), sign[:, None].astype(np.int64)], axis=1)
+    tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
+    _, group = np.unique(keys, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    by_key = {}
+    for g in range(group.max() + 1):
+        members = np.flatnonzero(group == g)
+        order = members[np.argsort(offset[members], kind="stable")]
+        by_key[tuple(keys[order[0]])] = (order, offset[order])
+    found: dict[int, list[np.ndarray]] = {}
+    for key, (order, sorted_offset) in by_key.items():
+        opposite = by_key.get(key[:3] + (-key[3],))
+        for i, here in zip(order, sorted_offset):
+            # The same way round: strictly off the plane (a coplanar face is a neighbour);
+            # the other way round: touching counts (a box's bottom on the floor).
+            ranges = [(order, sorted_offset, here + tiny, here + gap + tiny),
+                      (order, sorted_offset, here - gap - tiny, here - tiny)]
+            if opposite is not None:
+                ranges.append((*opposite, here - gap - tiny, here + gap + tiny))
+            for members, offsets, lo, hi in ranges:
+                near = members[np.searchsorted(offsets, lo, "left"):np.searchsorted(offsets, hi, "right")]
+                near = near[np.all((lows[near] <= highs[i] + gap) & (highs[near] >= lows[i] - gap), axis=1)]
+                for j in near:
+                    _consider(found, usable[i], usable[j], scene, normals, gap, tiny)
+    return found
+
+
+def _consider(found, receiver, cover, scene, normals, gap, tiny):
+    """Record ``cover`` as an outline on ``receiver`` if it lies within the gap on a side of
+    it that is a surface, and is not merely a coplanar neighbour."""
+    facing = float(normals[receiver] @ normals[cover])
+    if abs(facing) < PARALLEL:
+        return
+    outline, base = (scene.vertices[scene.corner_vertices[scene.face_starts[f]:scene.face_starts[f + 1]]]
+                     for f in (cover, receiver))
+    height = (outline - base[0]) @ normals[receiver]
+    if height.max() - height.min() > gap:
+        return
+    distance = float(height.mean())
+    front = -tiny <= distance <= gap + tiny
+    back = scene.two_sided[receiver] and -gap - tiny <= distance <= tiny
+    if not (front or back):
+        return
+    if abs(distance) <= tiny and facing > 0:
+        return          # the same plane, the same way: a neighbouring face, not a contact
+    if len(outline) > 3 and not _convex_faces(outline, np.array([0, len(outline)]), np.arange(len(outline)),
+                                              normals[cover][None])[0]:
+        triangles, _ = triangulate(outline, np.array([0, len(outline)]), np.arange(len(outline)),
+                                   normals[cover][None])
+        found.setdefault(receiver, []).extend(outline[t] for t in triangles)
+    else:
+        found.setdefault(receiver, []).append(outline)
+
+
+def _plane_frame(normal: np.ndarray) -> np.ndarray:
+    """Two unit axes (2, 3) of the plane with ``normal``, right-handed about it."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(helper, normal)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(normal, u)])
+
+
+def _cut(polygon: np.ndarray, outlines: list[np.ndarray], frame: np.ndarray) -> list[np.ndarray]:
+    """A convex polygon (m, d) cut by the outlines (as seen along the plane's normal) into
+    convex parts; [polygon] when no outline crosses it."""
+    area = _area(polygon[:, :3] @ frame.T)
+    parts = [polygon]
+    for flat in outlines:
+        parts = [piece for part in parts for piece in _cut_one(part, flat, frame, area)]
+    return parts
+
+
+def _under(polygon: np.ndarray, outlines: list[np.ndarray], frame: np.ndarray) -> bool:
+    """Whether a part (wholly inside or outside each outline) lies under one: its centroid."""
+    centre = polygon[:, :3].mean(axis=0) @ frame.T
+    for flat in outlines:
+        edges = np.roll(flat, -1, axis=0) - flat
+        if np.all(edges[:, 0] * (centre[1] - flat[:, 1]) - edges[:, 1] * (centre[0] - flat[:, 0]) >= 0):
+            return True
+    return False
+
+
+def _counter_clockwise(flat: np.ndarray) -> np.ndarray:
+    return flat[::-1] if _signed_area(flat) < 0 else flat
+
+
+def _cut_one(polygon, outline, frame, area):
+    """A convex polygon cut by one convex outline (k, 2), counter-clockwise: the part inside
+    and, for each outline edge, the part outside it and inside the edges before it."""
+    inside, parts = polygon, []
+    for k in range(len(outline)):
+        a, b = outline[k], outline[(k + 1) % len(outline)]
+        outward = np.array([b[1] - a[1], a[0] - b[0]])          # right of a→b: outside
+        beyond = _clip(inside, frame, outward, float(outward @ a))
+        if len(beyond) >= 3 and _area(beyond[:, :3] @ frame.T) > SLIVER * area:
+            parts.append(beyond)
+        inside = _clip(inside, frame, -outward, float(-outward @ a))
+        if len(inside) < 3 or _area(inside[:, :3] @ frame.T) <= SLIVER * area:
+            return [polygon]      # the outline does not overlap it: nothing to cut
+    if not parts:
+        return [polygon]          # inside the outline altogether
+    return [inside] + parts
+
+
+def _clip(polygon, frame, direction, limit):
+    """The part of a convex polygon (m, d) where direction·(position in the plane) ≥ limit
+    (Sutherland–Hodgman against one line), attributes interpolated along the edges."""
+    value = polygon[:, :3] @ frame.T @ direction - limit
+    out = []
+    for k in range(len(polygon)):
+        here, there = polygon[k], polygon[(k + 1) % len(polygon)]
+        a, b = value[k], value[(k + 1) % len(polygon)]
+        if a >= 0:
+            out.append(here)
+        if (a > 0 > b) or (a < 0 < b):      # strictly across: a corner on the line is kept once
+            out.append(here + (a / (a - b)) * (there - here))
+    return np.array(out) if out else np.zeros((0, polygon.shape[1]))
+
+
+def _as_patches(polygon: np.ndarray, frame: np.ndarray, least: float) -> list[np.ndarray]:
+    """A convex polygon as one triangle or quad, or as a fan of triangles; corners that
+    repeat dropped first, and fan triangles of no area (collinear corners) left out."""
+    flat = polygon[:, :3] @ frame.T
+    distinct = np.linalg.norm(flat - np.roll(flat, 1, axis=0), axis=1) > 1e-12 * max(1.0, np.abs(flat).max())
+    polygon = polygon[distinct]
+    if len(polygon) == 4 or len(polygon) == 3:
+        return [polygon]
+    fan = [polygon[[0, k, k + 1]] for k in range(1, len(polygon) - 1)]
+    return [t for t in fan if _area(t[:, :3] @ frame.T) > least]
+
+
+def _signed_area(flat: np.ndarray) -> float:
+    x, y = flat[:, 0], flat[:, 1]
+    return 0.5 * float(x @ np.roll(y, -1) - y @ np.roll(x, -1))
+
+
+def _area(flat: np.ndarray) -> float:
+    return abs(_signed_area(flat))
