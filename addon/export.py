@@ -60,6 +60,7 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
     parts, objects = [], []
     texture_index: dict[str, int] = {}
     textures: list[np.ndarray] = []
+    layer_index: dict = {}
     config = images.find_config()
     face_offset = corner_offset = surface_offset = 0
     for instance in depsgraph.object_instances:
@@ -83,6 +84,8 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
                 textures.append(image_pixels(image, config))
         part["face_texture"] = np.array([texture_index[name] if name else -1 for name in part.pop("texture_names")],
                                         np.int64)
+        part["face_layer"] = np.array([-1 if layer is None else layer_index.setdefault(layer, len(layer_index))
+                                       for layer in part.pop("face_layers")], np.int64)
         f, c = len(part["rho"]), len(part["corner_vertices"])
         key = f"{instance.parent.name}/{obj.name}" if instance.is_instance and instance.parent else obj.name
         objects.append(ExportedObject(key, original, range(face_offset, face_offset + f),
@@ -104,7 +107,7 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
     warnings += reader.warnings()
     lamps, emitters = export_lights(depsgraph, warnings)
     sky = export_sky(scene, warnings)
-    return Export(_join(parts, lamps, emitters, sky, textures), objects, warnings)
+    return Export(_join(parts, lamps, emitters, sky, textures, tuple(layer_index)), objects, warnings)
 
 
 def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict | None:
@@ -140,6 +143,7 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
         "two_sided": np.array([surfaces[i].two_sided for i in material_index], bool).reshape(p),
         "uv": uv[loop_of_corner],
         "texture_names": [names[i] for i in material_index],
+        "face_layers": [surfaces[i].layer for i in material_index],
         "images": [s.texture for s in surfaces if s.texture is not None],
         "loop_of_corner": loop_of_corner, "local_positions": local,
         "corner_vertex_local": loop_vertex[loop_of_corner], "polygon_count": p,
@@ -212,7 +216,7 @@ def _get(collection, attribute: str, size: int, dtype) -> np.ndarray:
     return values
 
 
-def _join(parts: list[dict], lamps, emitters, sky, textures) -> Scene:
+def _join(parts: list[dict], lamps, emitters, sky, textures, layers) -> Scene:
     vertex_offsets = np.cumsum([0] + [len(p["vertices"]) for p in parts])[:-1]
     corner_offsets = np.cumsum([0] + [len(p["corner_vertices"]) for p in parts])[:-1]
     return Scene(
@@ -228,4 +232,6 @@ def _join(parts: list[dict], lamps, emitters, sky, textures) -> Scene:
         uv=np.concatenate([p["uv"] for p in parts]),
         face_texture=np.concatenate([p["face_texture"] for p in parts]),
         textures=tuple(textures),
+        face_layer=np.concatenate([p["face_layer"] for p in parts]),
+        layers=layers,
     )

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import tempfile
 import time
@@ -203,7 +202,7 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
     patches = result.patches
     front = patches.side > 0
     owner = result.checked.scene.object_id[patches.face]
-    radiance = result.solution.radiosity / math.pi
+    radiance = result.patch_radiance
     objects = {}
     for index, exported_object in enumerate(exported.objects):
         mine = front & (owner == index)

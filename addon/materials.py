@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..core.layers import Layer, effective_eta
+
 GREY = (0.8, 0.8, 0.8)
 BLACK = (0.0, 0.0, 0.0)
 
@@ -20,8 +22,10 @@ class Surface:
     texture: bpy.types.Image | None = None
     uv_map: str = ""          # "" means the mesh's active render UV map
     fallback: bool = False    # the node setup was not understood
-    not_diffuse: bool = False  # metallic or transmissive: baked as if it were diffuse
+    not_diffuse: bool = False  # transmissive: what it transmits is lost
+    approximate: bool = False  # a layer's input is driven by nodes: its value there is used
     two_sided: bool = True    # Backface Culling on: the back is not a surface (a room's outside)
+    layer: Layer | None = None  # specular layer, metal and coat over the base (core/layers.py)
 
 
 @dataclass
@@ -31,6 +35,7 @@ class MaterialReader:
     cache: dict = field(default_factory=dict)
     fallbacks: set = field(default_factory=set)
     not_diffuse: set = field(default_factory=set)
+    approximate: set = field(default_factory=set)
     missing_images: set = field(default_factory=set)
 
     def read(self, material: bpy.types.Material | None) -> Surface:
@@ -43,6 +48,8 @@ class MaterialReader:
                 self.fallbacks.add(material.name)
             if surface.not_diffuse:
                 self.not_diffuse.add(material.name)
+            if surface.approximate:
+                self.approximate.add(material.name)
             if surface.texture is not None and not _has_pixels(surface.texture):
                 self.missing_images.add(f"{surface.texture.name} (material {material.name})")
                 surface.texture = None
@@ -52,8 +59,12 @@ class MaterialReader:
     def warnings(self) -> list[str]:
         found = []
         if self.not_diffuse:
-            found.append("metallic or transmissive materials are baked as diffuse with their base "
-                         f"colour (radiosity is diffuse only): {', '.join(sorted(self.not_diffuse))}")
+            found.append("transmissive materials: the light they transmit is lost (radiosity "
+                         f"carries reflected light only): {', '.join(sorted(self.not_diffuse))}")
+        if self.approximate:
+            found.append("materials whose Metallic, Roughness, IOR, Specular, Transmission or Coat "
+                         "input is driven by nodes, baked with the input's own value: "
+                         f"{', '.join(sorted(self.approximate))}")
         if self.fallbacks:
             found.append("materials with node set-ups Goral does not read, baked with their base "
                          f"colour (or grey): {', '.join(sorted(self.fallbacks))}")
@@ -85,8 +96,9 @@ def _read_shader(node) -> Surface | None:
         rho, texture, uv_map = _colour_input(node.inputs["Base Color"])
         emission = _scaled(_plain_colour(node.inputs["Emission Color"]),
                            _plain_value(node.inputs["Emission Strength"]))
-        glossy = any(_value_or_linked(node.inputs[name]) > 0 for name in ("Metallic", "Transmission Weight"))
-        return Surface(rho, emission, texture, uv_map, not_diffuse=glossy)
+        layer, approximate, transmissive = _principled_layer(node, rho)
+        return Surface(rho, emission, texture, uv_map, not_diffuse=transmissive, approximate=approximate,
+                       layer=layer)
     if kind == "ShaderNodeBsdfDiffuse":
         rho, texture, uv_map = _colour_input(node.inputs["Color"])
         return Surface(rho, BLACK, texture, uv_map)
@@ -103,10 +115,40 @@ def _read_shader(node) -> Surface | None:
         texture = a.texture or b.texture
         if texture is not None and fac not in (0.0, 1.0):
             return None  # a texture blended with another shader: not one albedo image
+        layer = a.layer if fac <= 0.5 and a.layer is not None else (b.layer or a.layer)
         return Surface(_mix(a.rho, b.rho, fac), _mix(a.emission, b.emission, fac),
                        texture if (fac < 1 and a.texture) or (fac > 0 and b.texture) else None,
-                       a.uv_map or b.uv_map, not_diffuse=a.not_diffuse or b.not_diffuse)
+                       a.uv_map or b.uv_map, not_diffuse=a.not_diffuse or b.not_diffuse,
+                       approximate=a.approximate or b.approximate or (a.layer != b.layer and 0 < fac < 1),
+                       layer=layer)
     return None
+
+
+def _principled_layer(node, base) -> tuple[Layer, bool, bool]:
+    """What a Principled BSDF lays over its base colour, as Cycles shades it (docs/materials.md):
+    the dielectric specular layer, the metallic lobe, transmission and the clear coat.
+    Sheen and subsurface are left to the diffuse base. Also whether any input was driven,
+    and whether it transmits."""
+    inputs = node.inputs
+    value = {name: _own_value(inputs[name]) for name in
+             ("Metallic", "Roughness", "IOR", "Specular IOR Level", "Transmission Weight",
+              "Coat Weight", "Coat Roughness", "Coat IOR")}
+    number = {name: v for name, (v, _) in value.items()}
+    metallic = min(max(number["Metallic"], 0.0), 1.0)
+    transmission = min(max(number["Transmission Weight"], 0.0), 1.0)
+    layer = Layer(diffuse=(1.0 - metallic) * (1.0 - transmission),
+                  roughness=min(max(number["Roughness"], 0.0), 1.0),
+                  eta=effective_eta(max(number["IOR"], 1.0), number["Specular IOR Level"]),
+                  metal=tuple(metallic * float(c) for c in base),
+                  coat=min(max(number["Coat Weight"], 0.0), 1.0),
+                  coat_roughness=min(max(number["Coat Roughness"], 0.0), 1.0),
+                  coat_eta=max(number["Coat IOR"], 1.0))
+    return layer, any(linked for _, linked in value.values()), transmission > 0
+
+
+def _own_value(socket) -> tuple[float, bool]:
+    """A value socket's own number, and whether nodes drive it instead."""
+    return float(socket.default_value), socket.is_linked
 
 
 def _colour_input(socket) -> tuple[tuple, bpy.types.Image | None, str]:
@@ -129,11 +171,6 @@ def _plain_colour(socket) -> tuple:
     if socket.is_linked:
         raise _Unreadable
     return tuple(socket.default_value[:3])
-
-
-def _value_or_linked(socket) -> float:
-    """A value socket's number; a linked one counts as non-zero (something drives it)."""
-    return 1.0 if socket.is_linked else float(socket.default_value)
 
 
 def _plain_value(socket) -> float:

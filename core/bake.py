@@ -11,7 +11,7 @@ from typing import Callable, Sequence
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import adaptive, formfactors, gather, lighting, methods, shading, solvers, sparse
+from . import adaptive, formfactors, gather, layers, lighting, methods, shading, solvers, sparse
 from .cache import FormFactorCache, cache_key
 from .errors import CacheError, SceneError
 from .formfactors import FormFactorSettings
@@ -182,6 +182,13 @@ class Bake:
     node_direct: np.ndarray | None = None
     gather_cache_status: str = "off"
     elements: dict = field(default_factory=dict)
+
+    @property
+    def patch_radiance(self) -> np.ndarray:
+        """The diffuse radiance each patch shows along its normal, (n, 3): B/π for Lambert,
+        less what layers reflect (which the system carries on, but Cycles' diffuse passes
+        do not show)."""
+        return self.patches.shown() * self.irradiance / np.pi + self.patches.emission
 
     def pixel_direct(self, run: JobRunner = run_here):
         """What a render needs to light samples by lamps directly where a lamp's shadow edge
@@ -396,7 +403,7 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     rays += geometry.tracer.all_rays - before
     own = np.pi * patches.emission  # what emitters give by themselves
     transported = faces_direct and faces is not None
-    reflected = patches.rho * direct
+    reflected = _direct_reflectance(patches, patch_lights) * direct
     emitted = reflected if transported else own + reflected
     solution = solve_blocks(settings.solver, matrix, patches.rho, emitted, patches.areas, settings.tolerance)
     if transported:  # solved for the reflected light only; emitters add their own
@@ -426,16 +433,30 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
             rays += geometry.tracer.all_rays - before
         node_irradiance = gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi
         rays += found.rays_cast if gather_status != "reused" else 0
-        node_radiance = (shading.node_values(patches, patches.rho) * node_irradiance
+        node_radiance = (shading.node_values(patches, patches.shown()) * node_irradiance
                          + shading.node_values(patches, patches.emission))
     else:
-        node_radiance = shading.node_values(patches, shading.radiance(solution.radiosity))
+        # B/π, but with what layers reflect left out of what is shown (the same for Lambert).
+        node_radiance = shading.node_values(patches, patches.shown() * irradiance / np.pi + patches.emission)
         node_irradiance = shading.node_values(patches, irradiance / np.pi)
     seconds["gather"] = time.perf_counter() - clock
     return Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
                 node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
                 shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings,
                 plan.method, found, key, settings, lights_key, node_direct, gather_status)
+
+
+def _direct_reflectance(patches: Patches, lights) -> np.ndarray:
+    """Reflectance of each patch for its direct light, (p, 3): ``rho``, but a layer reflects
+    light from a lamp overhead less than the light from everywhere ``rho`` assumes."""
+    if not patches.layers:
+        return patches.rho
+    rho = patches.rho.copy()
+    weights, cosines = lighting.incidence(lights, patches.centres, patches.normals)
+    for index, layer in enumerate(patches.layers):
+        chosen = patches.layer == index
+        rho[chosen] = layers.direct_transport(layer, patches.base[chosen], weights[chosen], cosines[chosen])
+    return rho
 
 
 def display_shadow_rays(gather_rays: int) -> int:

@@ -248,6 +248,38 @@ class DirectLights:
         return total
 
 
+def incidence(lights: DirectLights, points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the direct light at points comes from, roughly: each light's unshadowed
+    irradiance there (its brightest band) and the cosine it arrives at, (k, l) each; the
+    sky is the last column with cosine NaN (light from everywhere). For layers, whose
+    reflection grows towards grazing light (core/layers.py); no ray is cast."""
+    weights, cosines = [], []
+    for index in range(len(lights.lamps)):
+        lamps = lights.lamps
+        if lamps.kind[index] == "sun":
+            cosine = np.broadcast_to(normals @ -lamps.direction[index], (len(points),))
+            value = np.maximum(cosine, 0.0)
+        else:
+            offset = lamps.position[index] - points
+            distance = np.maximum(np.linalg.norm(offset, axis=1), 1e-300)
+            cosine = np.einsum("kd,kd->k", normals, offset) / distance
+            value = np.maximum(cosine, 0.0) / distance ** 2
+        weights.append(value * lamps.power[index].max())
+        cosines.append(cosine)
+    for emitters in (lights.area, lights.faces):
+        for polygon, radiance in zip(emitters.polygons, emitters.radiance):
+            area_vector = 0.5 * np.cross(polygon - polygon[0], np.roll(polygon, -1, axis=0) - polygon[0]).sum(0)
+            offset = polygon.mean(axis=0) - points
+            distance = np.maximum(np.linalg.norm(offset, axis=1), 1e-300)
+            cosine = np.einsum("kd,kd->k", normals, offset) / distance
+            facing = np.maximum(-(offset @ area_vector) / distance, 0.0)       # its area seen from the point
+            weights.append(np.maximum(cosine, 0.0) * facing / distance ** 2 * radiance.max())
+            cosines.append(cosine)
+    weights.append(np.full(len(points), np.pi * float(np.max(lights.sky))))
+    cosines.append(np.full(len(points), np.nan))
+    return np.stack(weights, axis=1), np.clip(np.stack(cosines, axis=1), 0.0, 1.0)
+
+
 def direct_irradiance(geometry: PatchGeometry, lights: DirectLights, escape: np.ndarray,
                       start: int, stop: int, per_axis: int = 2, seed: int = 0) -> np.ndarray:
     """Job: irradiance H of patches ``start:stop`` from everything but other patches' light, (r, 3).

@@ -33,7 +33,10 @@ class Patches:
     face : (p,) int64, the scene face a patch subdivides
     side : (p,) int8, +1 for the front of the face, -1 for its back
     twin : (p,) int64, the patch on the other side of the same piece of face, or -1
-    rho, emission : (p, 3) float64, copied from the face
+    rho : (p, 3) float64, reflectance in the radiosity system: all the light the surface
+        sends on, its diffuse part and what its layers reflect (core/layers.py)
+    base : (p, 3) float64, the face's base colour (a texture's mean over the patch)
+    emission : (p, 3) float64, copied from the face
     nodes : (p, 4) int64, shading node of each corner (shared within a surface and side)
     node_positions : (q, 3) float64
     corner_nodes : (c,) int64, the front-side node at each scene corner
@@ -42,6 +45,7 @@ class Patches:
     textures : the scene's textures, (h, w, 3) float32 linear or uint8 sRGB each (see Scene)
     covered : (p,) bool, pieces under something resting on or hanging just off their face
         (core/contacts.py); they share no shading node with the open pieces beside them
+    layer : (p,) int64, the face's layer, -1 for plain diffuse; layers : the scene's
     """
 
     corners: np.ndarray
@@ -61,6 +65,9 @@ class Patches:
     texture: np.ndarray
     textures: tuple
     covered: np.ndarray
+    base: np.ndarray
+    layer: np.ndarray
+    layers: tuple
 
     def __len__(self) -> int:
         return len(self.areas)
@@ -125,18 +132,32 @@ class Patches:
             out[triangle] = q[:, :, 0] + root * (q[:, :, 1] - q[:, :, 0]) + root * tq * (q[:, :, 2] - q[:, :, 1])
         return out
 
-    def albedo(self, patch: np.ndarray, slots: np.ndarray, weights: np.ndarray) -> np.ndarray:
-        """Reflectance at points given by barycentric weights of three corner slots, (k, 3).
+    def albedo(self, patch: np.ndarray, slots: np.ndarray, weights: np.ndarray,
+               mu: np.ndarray | None = None) -> np.ndarray:
+        """The diffuse albedo shown at points given by barycentric weights of three corner
+        slots, seen at cosine ``mu`` to the normal (None: along it), (k, 3).
 
-        Textured patches read their texture there; the others have one colour.
+        Textured patches read their texture there, the others have one colour; layers
+        take what they reflect off it (Cycles' diffuse colour).
         """
-        result = self.rho[patch].copy()
+        result = self.base[patch].copy()
         for index, texture in enumerate(self.textures):
             chosen = np.flatnonzero(self.texture[patch] == index)
             if len(chosen):
                 uv = np.einsum("kc,kcd->kd", weights[chosen],
                                self.uv[patch[chosen, None], slots[chosen]])
                 result[chosen] = textures.lookup(texture, uv)
+        mu = np.ones(len(patch)) if mu is None else mu
+        for index, layer in enumerate(self.layers):
+            chosen = np.flatnonzero(self.layer[patch] == index)
+            result[chosen] *= layer.shown(mu[chosen])[:, None]
+        return result
+
+    def shown(self) -> np.ndarray:
+        """Each patch's diffuse albedo seen along its normal, (p, 3): what a baked corner shows."""
+        result = self.base.copy()
+        for index, layer in enumerate(self.layers):
+            result[self.layer == index] *= layer.shown(1.0)
         return result
 
 
@@ -232,12 +253,22 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     centres = np.where(is_triangle[:, None], corners[:, :3].mean(axis=1), corners.mean(axis=1))
     nodes, node_positions, corner_nodes = _weld_nodes(scene, corners, face, side, covered)
     texture = np.full(len(face), -1, np.int64) if scene.face_texture is None else scene.face_texture[face]
-    rho = scene.rho[face]
+    base = scene.rho[face]
     for index, image in enumerate(scene.textures):
-        rho = _texture_means(rho, texture == index, image, uv, is_triangle)
-    return Patches(corners, is_triangle, centres, normals, areas, face, side, twin, rho,
-                   scene.emission[face], nodes, node_positions, corner_nodes, uv, texture,
-                   tuple(scene.textures), covered)
+        base = _texture_means(base, texture == index, image, uv, is_triangle)
+    layer = np.full(len(face), -1, np.int64) if scene.face_layer is None else scene.face_layer[face]
+    return Patches(corners, is_triangle, centres, normals, areas, face, side, twin,
+                   _transported(base, layer, scene.layers), scene.emission[face], nodes, node_positions,
+                   corner_nodes, uv, texture, tuple(scene.textures), covered, base, layer, tuple(scene.layers))
+
+
+def _transported(base: np.ndarray, layer: np.ndarray, layers: tuple) -> np.ndarray:
+    """Reflectance in the radiosity system from base colours and layers, (p, 3)."""
+    rho = base.copy()
+    for index, found in enumerate(layers):
+        chosen = layer == index
+        rho[chosen] = found.transport(base[chosen])
+    return rho
 
 
 def same_geometry(one: Scene, other: Scene) -> bool:
@@ -250,11 +281,13 @@ def recoloured(patches: Patches, checked: CheckedScene) -> Patches:
     """The same patches with the materials of ``checked``, a scene of the same geometry."""
     scene = checked.scene
     texture = np.full(len(patches), -1, np.int64) if scene.face_texture is None else scene.face_texture[patches.face]
-    rho = scene.rho[patches.face]
+    base = scene.rho[patches.face]
     for index, image in enumerate(scene.textures):
-        rho = _texture_means(rho, texture == index, image, patches.uv, patches.is_triangle)
-    return replace(patches, rho=rho, emission=scene.emission[patches.face], texture=texture,
-                   textures=tuple(scene.textures))
+        base = _texture_means(base, texture == index, image, patches.uv, patches.is_triangle)
+    layer = np.full(len(patches), -1, np.int64) if scene.face_layer is None else scene.face_layer[patches.face]
+    return replace(patches, rho=_transported(base, layer, scene.layers), emission=scene.emission[patches.face],
+                   texture=texture, textures=tuple(scene.textures), base=base, layer=layer,
+                   layers=tuple(scene.layers))
 
 
 def _texture_means(rho, chosen, image, uv, is_triangle, per_axis: int = 4) -> np.ndarray:

@@ -119,6 +119,10 @@ class Scene:
     textures : tuple of (h, w, 3) images, row 0 at the top, repeating: float32 linear, or
         uint8 sRGB-encoded (decoded after interpolation, as Cycles does);
         a textured face's reflectance is the texture's mean over each patch
+    face_layer : (f,) int64, index into ``layers`` of what a face's material lays over its
+        base colour (Principled's specular layer, metal, coat; core/layers.py), -1 for a
+        plain diffuse face; ``rho`` is then the base colour under the layers
+    layers : tuple of core.layers.Layer
     """
 
     vertices: np.ndarray
@@ -135,6 +139,8 @@ class Scene:
     uv: np.ndarray | None = None
     face_texture: np.ndarray | None = None
     textures: tuple = ()
+    face_layer: np.ndarray | None = None
+    layers: tuple = ()
 
     @property
     def face_count(self) -> int:
@@ -208,6 +214,10 @@ def check(scene: Scene) -> CheckedScene:
                  "set a finite, non-negative world colour", items="sky")
     if scene.face_texture is not None:
         _check_textures(scene, f, len(corners))
+    if scene.face_layer is not None and (np.shape(scene.face_layer) != (f,)
+                                         or scene.face_layer.max(initial=-1) >= len(scene.layers)
+                                         or scene.face_layer.min(initial=0) < -1):
+        raise SceneError(f"face_layer must be ({f},) and index the {len(scene.layers)} layers or be -1")
     lamps = scene.lamps
     if len(lamps) and not (np.isfinite(lamps.position).all() and np.isfinite(lamps.power).all()
                            and (lamps.power >= 0).all()):

@@ -40,9 +40,12 @@ def empty_scene() -> bpy.types.Scene:
     return scene
 
 
-def material(name: str, base=(0.8, 0.8, 0.8), emission=(0.0, 0.0, 0.0), strength=0.0):
+def material(name: str, base=(0.8, 0.8, 0.8), emission=(0.0, 0.0, 0.0), strength=0.0, specular=0.0):
+    """A Principled BSDF material; diffuse (Specular IOR Level 0) unless ``specular`` is
+    given (Blender's default is 0.5)."""
     mat = bpy.data.materials.new(name)
     node = mat.node_tree.nodes["Principled BSDF"]
+    node.inputs["Specular IOR Level"].default_value = specular
     node.inputs["Base Color"].default_value = (*base, 1.0)
     node.inputs["Emission Color"].default_value = (*emission, 1.0)
     node.inputs["Emission Strength"].default_value = strength

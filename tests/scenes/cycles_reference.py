@@ -375,3 +375,45 @@ def emission_override(scene: bpy.types.Scene, attribute: str = "Goral"):
         for layer in scene.view_layers:
             layer.material_override = saved.get(layer.name)
         bpy.data.materials.remove(material)
+
+
+def diffuse_part(scene: bpy.types.Scene) -> dict:
+    """The diffuse light the camera sees, ``(DiffDir + DiffInd) × DiffCol``, without the
+    specular layers' highlights: what Goral bakes and renders for glossy materials.
+
+    This bpy writes only the Combined pass to a multilayer EXR (diffuse passes enabled or
+    not), so the scene is rendered twice with the same seed: as it is, and with every
+    Principled BSDF's base colour black for camera rays alone (Light Path → Is Camera Ray
+    into a Mix), which removes exactly the diffuse part at the first hit and keeps the rest
+    of every path. Returns ``render_passes``' dict with "radiance" the difference and
+    "combined" the first render. The materials are restored after.
+    """
+    full = render_passes(scene)
+    links = []
+    for material in bpy.data.materials:
+        tree = material.node_tree
+        if tree is None:
+            continue
+        for node in [n for n in tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"]:
+            base = node.inputs["Base Color"]
+            path = tree.nodes.new("ShaderNodeLightPath")
+            mix = tree.nodes.new("ShaderNodeMix")
+            mix.data_type = "RGBA"
+            mix.inputs["B"].default_value = (0.0, 0.0, 0.0, 1.0)
+            source = base.links[0].from_socket if base.is_linked else None
+            if source is not None:
+                tree.links.new(source, mix.inputs["A"])
+            else:
+                mix.inputs["A"].default_value = tuple(base.default_value)
+            tree.links.new(path.outputs["Is Camera Ray"], mix.inputs["Factor"])
+            tree.links.new(mix.outputs["Result"], base)
+            links.append((tree, node, path, mix, source, tuple(base.default_value)))
+    try:
+        dark = render_passes(scene)
+    finally:
+        for tree, node, path, mix, source, value in links:
+            tree.nodes.remove(path)
+            tree.nodes.remove(mix)
+            if source is not None:
+                tree.links.new(source, node.inputs["Base Color"])
+    return {**full, "combined": full["radiance"], "radiance": full["radiance"] - dark["radiance"]}

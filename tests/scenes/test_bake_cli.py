@@ -204,7 +204,7 @@ def test_a_missing_image_texture_warns_and_falls_back(tmp_path):
     picture.filepath_raw = str(tmp_path / "gone.png")
     picture.file_format = "PNG"
     picture.save()
-    mat = blends.material("Tiles")
+    mat = blends.material("Tiles", specular=0.5)                 # Blender's default material
     texture = mat.node_tree.nodes.new("ShaderNodeTexImage")
     texture.image = bpy.data.images.load(str(tmp_path / "gone.png"))
     mat.node_tree.links.new(texture.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
@@ -215,9 +215,11 @@ def test_a_missing_image_texture_warns_and_falls_back(tmp_path):
     done = blends.bake(source, "--report", tmp_path / "r.json", "--no-cache")
     assert done.returncode == 0, done.stderr
     assert any("gone" in line and "goral: warning:" in line for line in done.stderr.splitlines())
-    # falls back to grey 0.8 under a white sky: L = ρ·L_sky
+    # falls back to grey 0.8 under a white sky: L = ρ·(1 − E)·L_sky, the diffuse part under
+    # the default Principled BSDF's specular layer, whose albedo E along the normal Cycles
+    # renders as 0.037–0.038 (measured, docs/materials.md)
     mean = blends.report(tmp_path / "r.json")["objects"]["Floor"]["mean_radiance"]
-    assert mean == pytest.approx([0.8] * 3, rel=1e-6)
+    assert mean == pytest.approx([0.8 * (1 - 0.0375)] * 3, rel=2e-3)
 
 
 def convex_subdivided_cube(tmp_path):
@@ -308,14 +310,21 @@ def test_cache_command_shows_and_clears(tmp_path, furnace):
     assert "entries: 0" in run("--info").stdout
 
 
-def test_metallic_materials_are_named_in_one_warning(tmp_path):
+def test_metals_show_no_diffuse_light_and_transmissive_materials_are_named_in_one_warning(tmp_path):
     scene = blends.empty_scene()
-    chrome = blends.material("Chrome", base=(0.9, 0.9, 0.9))
+    chrome = blends.material("Chrome", base=(0.9, 0.9, 0.9), specular=0.5)
     chrome.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    glass = blends.material("Glass", specular=0.5)
+    glass.node_tree.nodes["Principled BSDF"].inputs["Transmission Weight"].default_value = 1.0
     blends.plane(scene, "Mirror", mat=chrome)
+    blends.plane(scene, "Pane", z=0.5, size=0.3, mat=glass)
     blends.plane(scene, "Floor", z=-1.0, mat=blends.material("Grey"))
     blends.world(scene, (1.0, 1.0, 1.0), 1.0)
-    done = blends.bake(blends.save(tmp_path / "chrome.blend"), "--quality", "draft", "--no-cache")
+    done = blends.bake(blends.save(tmp_path / "chrome.blend"), "--quality", "draft", "--no-cache",
+                       "--report", tmp_path / "r.json")
     assert done.returncode == 0, done.stderr
     warnings = [line for line in done.stderr.splitlines() if line.startswith("goral: warning:")]
-    assert len(warnings) == 1 and "Chrome" in warnings[0] and "Grey" not in warnings[0]
+    assert len(warnings) == 1 and "Glass" in warnings[0] and "Chrome" not in warnings[0]
+    objects = blends.report(tmp_path / "r.json")["objects"]
+    assert max(objects["Mirror"]["mean_radiance"]) == 0.0            # Cycles' diffuse passes: black
+    assert max(objects["Pane"]["mean_radiance"]) == 0.0
