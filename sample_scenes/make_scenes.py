@@ -1,4 +1,4 @@
-"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box, still life, furnished room.
+"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box, still life, furnished room, everyday room.
 
 Run with the project's Python (bpy 5.0 as a module)::
 
@@ -537,8 +537,52 @@ def furnished_room() -> bpy.types.Scene:
     return scene
 
 
+def everyday_room() -> bpy.types.Scene:
+    """A room made the way artists make one: Blender's default Principled BSDF on every
+    surface, a light panel hanging 1 mm under the ceiling, a fine checker floor, shelves
+    standing against the back wall and boxes resting on the floor.
+
+    4 × 3 × 2.5 m, closed; the camera stands inside by the front wall. The panel is an
+    emissive plane (two-sided, as Cycles' emission is) of 0.6 × 0.6 m, strength 20.
+    """
+    scene = new_scene()
+    W, D, H = 2.0, 1.5, 2.5
+    wall = principled_material("Wall", (0.7, 0.7, 0.7), roughness=0.5, specular=None)
+    red = principled_material("Red Paint", (0.7, 0.2, 0.15), roughness=0.5, specular=None)
+    wood = principled_material("Shelf Wood", (0.45, 0.3, 0.18), roughness=0.5, specular=None)
+    blue = principled_material("Blue Box", (0.2, 0.4, 0.7), roughness=0.5, specular=None)
+    floor_material = textured_material("Floor Tiles", checker_image("Fine Tiles", 256, 32, (0.85, 0.82, 0.75),
+                                                                    (0.25, 0.22, 0.2)), roughness=0.5)
+    corner = [(-W, -D, 0), (W, -D, 0), (W, D, 0), (-W, D, 0), (-W, -D, H), (W, -D, H), (W, D, H), (-W, D, H)]
+    floor = polygon_mesh("Floor", [np.array([corner[i] for i in (0, 1, 2, 3)], float)], floor_material)
+    set_uvs(floor, [(0, 0), (2, 0), (2, 1.5), (0, 1.5)])       # 64 × 48 tiles of 6.25 cm
+    mesh_object(scene, "Floor", floor)
+    mesh_object(scene, "Ceiling", polygon_mesh("Ceiling", [np.array([corner[i] for i in (4, 7, 6, 5)], float)], wall))
+    walls = [np.array([corner[i] for i in face], float) for face in ((0, 4, 5, 1), (1, 5, 6, 2), (2, 6, 7, 3))]
+    mesh_object(scene, "Walls", polygon_mesh("Walls", walls, wall))
+    mesh_object(scene, "Red Wall", polygon_mesh("Red Wall", [np.array([corner[i] for i in (3, 7, 4, 0)], float)], red))
+    half, z = 0.3, H - 0.001
+    panel = np.array([(-half, -half, z), (-half, half, z), (half, half, z), (half, -half, z)], float)
+    mesh_object(scene, "Light Panel", polygon_mesh("Light Panel", [panel], principled_material(
+        "Panel", (0.8, 0.8, 0.8), roughness=0.5, specular=None, emission_color=(1.0, 1.0, 1.0),
+        emission_strength=20.0)))
+    # Shelves: two uprights and three boards, their backs against the back wall (y = D).
+    depth, x0 = 0.3, -1.2
+    shelves = [((0.02, depth, 1.6), (x0 + dx, D - depth / 2, 0.8)) for dx in (0.0, 0.9)]
+    shelves += [((0.88, depth, 0.02), (x0 + 0.45, D - depth / 2, height)) for height in (0.3, 0.9, 1.5)]
+    mesh_object(scene, "Shelves", boxes_mesh("Shelves", shelves, wood))
+    boxes = [((0.6, 0.5, 0.45), (0.8, 0.2, 0.225)), ((0.3, 0.3, 0.3), (0.55, -0.5, 0.15))]
+    mesh_object(scene, "Boxes", boxes_mesh("Boxes", boxes, blue))
+    set_world(scene, (0.0, 0.0, 0.0), 0.0)
+    camera_object(scene, "Camera", Camera(matrix_world=look_at((0.0, -1.45, 1.2), (0.0, 1.0, 1.4)),
+                                          lens_mm=16.0, resolution_x=640, resolution_y=480))
+    scene.view_settings.view_transform = "Standard"
+    reference_render(scene, samples_per_pixel=128, bounces=32)
+    return scene
+
+
 SCENES = {"cornell_box": cornell_box, "furnace_box": furnace_box, "still_life": still_life,
-          "furnished_room": furnished_room}
+          "furnished_room": furnished_room, "everyday_room": everyday_room}
 
 
 def save(path: pathlib.Path) -> None:

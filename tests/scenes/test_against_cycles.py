@@ -377,3 +377,62 @@ def test_the_baked_colours_rendered_as_emission_reproduce_the_report(tmp_path, c
         print(f"{name}: area mean from the Cycles pixels {np.round(mean, 4)}, report "
               f"{np.round(report['objects'][name]['mean_radiance'], 4)}")
         np.testing.assert_allclose(mean, report["objects"][name]["mean_radiance"], rtol=0.02)
+
+
+# ------------------------------------------------------- 4. everyday materials and contacts
+# Blender's default Principled BSDF (roughness 0.5, Specular IOR Level 0.5) lays a GGX
+# dielectric layer over the diffuse base. Goral computes that layer's albedo E(μ); Cycles
+# shows it directly on a sphere of black base under a uniform white world (each pixel at a
+# known μ). Measured with bpy 5.0.1: Goral's E is 1–4 % below Cycles' (Cycles adds multiple
+# scattering on the microfacets), 0.003 at most in absolute terms.
+
+def test_the_default_principled_layer_reflects_what_cycles_shows(tmp_path):
+    from goral.core import layers
+
+    scene = blends.empty_scene()
+    mat = blends.material("Default", (0.0, 0.0, 0.0), specular=0.5)   # roughness 0.5, IOR 1.5
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=128, ring_count=64, radius=1.0)
+    bpy.ops.object.shade_smooth()
+    bpy.context.object.data.materials.append(mat)
+    blends.camera(scene, location=(0, 0, 5), ortho_scale=2.0)
+    blends.world(scene, (1.0, 1.0, 1.0), 1.0)
+    cr.configure_reference(scene, samples=128, resolution=96, bounces=8, glossy_bounces=8)
+    shown = cr.render_passes(scene)["radiance"].mean(axis=-1)
+    centre = (np.arange(96) + 0.5) / 96 * 2 - 1
+    x, y = np.meshgrid(centre, -centre)
+    mu = np.sqrt(np.clip(1 - x * x - y * y, 0, 1))
+    for low in np.arange(0.2, 1.0, 0.1):
+        ring = (mu >= low) & (mu < low + 0.1) & (x * x + y * y < 0.95)
+        ours = layers.albedo(0.5, layers.effective_eta(1.5, 0.5), mu[ring]).mean()
+        assert ours == pytest.approx(shown[ring].mean(), rel=0.05, abs=0.002), low
+
+
+# sample_scenes/everyday_room.blend: default Principled on every surface, a two-sided
+# emissive panel 1 mm under the ceiling, a fine checker floor, shelves against the back
+# wall and boxes on the floor. Against the diffuse part of Cycles' render (glossy bounces
+# on, so the layers' reflections light the room as they do in Cycles), measured with bpy
+# 5.0.1 at medium: objects −1.3 … +1.6 % but the ceiling, +3.4 %, and the image mean
+# without the panel's pixels +0.6 … +1.0 %. Before the panel's outline was cut into the
+# ceiling, the gap's light leaked into the room: +24 % on the image mean in a room of
+# Lambert greys. The ceiling's excess: Goral spreads what the specular layer reflects as
+# if it were diffuse, so some of the walls' glancing reflections, which Cycles sends
+# on downwards, reach the ceiling.
+
+def test_an_everyday_room_matches_the_diffuse_part_of_cycles(tmp_path, cache):
+    source = tmp_path / "everyday_room.blend"
+    shutil.copy(blends.SAMPLES / "everyday_room.blend", source)
+    report, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
+    bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
+    scene = cr.configure_reference(bpy.context.scene, samples=512, resolution=(96, 72), glossy_bounces=64)
+    passes = cr.diffuse_part(scene)
+    index, names = passes["object_index"], passes["names"]
+    cycles = cr.per_object_mean(passes["radiance"], index, names)
+    ours = cr.per_object_mean(goral, index, names)
+    rows = [(name, cycles[name], ours[name], None) for name in cycles if name != "Light Panel"]
+    print(f"\neveryday room\n{table(rows)}")
+    for name, theirs, mine, _ in rows:
+        limit = 0.05 if name == "Ceiling" else 0.03
+        assert np.mean(mine) == pytest.approx(np.mean(theirs), rel=limit), f"{name}\n{table(rows)}"
+    panel = {name: key for key, name in names.items()}["Light Panel"]
+    keep = cr.interior_mask(index != panel, True, erode=1)          # no panel pixel within 1 px
+    np.testing.assert_allclose(goral[keep].mean(axis=0), passes["radiance"][keep].mean(axis=0), rtol=0.03)
