@@ -134,6 +134,12 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
             all_uv = _get(layer.uv, "vector", loops * 2, np.float64).reshape(loops, 2)
             uv[chosen] = all_uv[chosen]
     world = local @ matrix[:3, :3].T + matrix[:3, 3]
+    painted = np.array([surfaces[i].painted is not None for i in material_index], bool)
+    colour = np.zeros((loops, 3))
+    for slot, surface in enumerate(surfaces):
+        if surface.painted is not None:
+            chosen = np.flatnonzero(np.repeat(material_index == slot, totals))
+            colour[chosen] = _corner_colours(mesh, surface.painted, loop_vertex, obj)[chosen]
     return {
         "vertices": world, "corner_vertices": loop_vertex[loop_of_corner],
         "face_starts": np.concatenate([[0], np.cumsum(totals)]),
@@ -144,6 +150,7 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
         "uv": uv[loop_of_corner],
         "texture_names": [names[i] for i in material_index],
         "face_layers": [surfaces[i].layer for i in material_index],
+        "face_painted": painted, "corner_colour": colour[loop_of_corner],
         "images": [s.texture for s in surfaces if s.texture is not None],
         "loop_of_corner": loop_of_corner, "local_positions": local,
         "corner_vertex_local": loop_vertex[loop_of_corner], "polygon_count": p,
@@ -201,6 +208,22 @@ def _components(count: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.unique(label, return_inverse=True)[1].astype(np.int64)
 
 
+def _corner_colours(mesh, name: str, loop_vertex: np.ndarray, obj) -> np.ndarray:
+    """A Color Attribute's linear colour at every loop, (loops, 3): the named one, or the
+    mesh's render colour attribute (""). A missing one stops the bake, naming the fix."""
+    attributes = mesh.color_attributes
+    found = attributes.get(name) if name else (attributes[attributes.render_color_index]
+                                               if 0 <= attributes.render_color_index < len(attributes) else None)
+    if found is None:
+        raise SceneError(f"object {obj.name!r}: its material reads the Color Attribute "
+                         f"{name or '(render default)'!r}, which the mesh does not have: "
+                         "paint it, or name an existing attribute in the Color Attribute node")
+    values = np.empty(len(found.data) * 4, np.float64)
+    found.data.foreach_get("color", values)
+    rgb = np.clip(values.reshape(-1, 4)[:, :3], 0.0, 1.0)
+    return rgb if found.domain == "CORNER" else rgb[loop_vertex]
+
+
 def _uv_layer(mesh, name: str):
     if name and name in mesh.uv_layers:
         return mesh.uv_layers[name]
@@ -234,4 +257,6 @@ def _join(parts: list[dict], lamps, emitters, sky, textures, layers) -> Scene:
         textures=tuple(textures),
         face_layer=np.concatenate([p["face_layer"] for p in parts]),
         layers=layers,
+        corner_colour=np.concatenate([p["corner_colour"] for p in parts]),
+        face_painted=np.concatenate([p["face_painted"] for p in parts]),
     )

@@ -26,6 +26,7 @@ class Surface:
     approximate: bool = False  # a layer's input is driven by nodes: its value there is used
     two_sided: bool = True    # Backface Culling on: the back is not a surface (a room's outside)
     layer: Layer | None = None  # specular layer, metal and coat over the base (core/layers.py)
+    painted: str | None = None  # the base colour is this Color Attribute ("": the render one)
 
 
 @dataclass
@@ -93,15 +94,15 @@ def _read_shader(node) -> Surface | None:
     """ρ and emission of a shader node; None (or _Unreadable) where Goral cannot tell."""
     kind = node.bl_idname
     if kind == "ShaderNodeBsdfPrincipled":
-        rho, texture, uv_map = _colour_input(node.inputs["Base Color"])
+        rho, texture, uv_map, painted = _base_colour(node.inputs["Base Color"])
         emission = _scaled(_plain_colour(node.inputs["Emission Color"]),
                            _plain_value(node.inputs["Emission Strength"]))
         layer, approximate, transmissive = _principled_layer(node, rho)
         return Surface(rho, emission, texture, uv_map, not_diffuse=transmissive, approximate=approximate,
-                       layer=layer)
+                       layer=layer, painted=painted)
     if kind == "ShaderNodeBsdfDiffuse":
-        rho, texture, uv_map = _colour_input(node.inputs["Color"])
-        return Surface(rho, BLACK, texture, uv_map)
+        rho, texture, uv_map, painted = _base_colour(node.inputs["Color"])
+        return Surface(rho, BLACK, texture, uv_map, painted=painted)
     if kind == "ShaderNodeEmission":
         emission = _scaled(_plain_colour(node.inputs["Color"]), _plain_value(node.inputs["Strength"]))
         return Surface(BLACK, emission)
@@ -149,6 +150,15 @@ def _principled_layer(node, base) -> tuple[Layer, bool, bool]:
 def _own_value(socket) -> tuple[float, bool]:
     """A value socket's own number, and whether nodes drive it instead."""
     return float(socket.default_value), socket.is_linked
+
+
+def _base_colour(socket) -> tuple[tuple, bpy.types.Image | None, str, str | None]:
+    """A base colour socket: its value, or an Image Texture's image and UV map, or the name
+    of the Color Attribute (vertex paint) plugged into it."""
+    node = _linked_node(socket)
+    if node is not None and node.bl_idname == "ShaderNodeVertexColor":
+        return GREY, None, "", node.layer_name
+    return (*_colour_input(socket), None)
 
 
 def _colour_input(socket) -> tuple[tuple, bpy.types.Image | None, str]:

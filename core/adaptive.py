@@ -62,13 +62,14 @@ def refine(checked: CheckedScene, patches: Patches, node_irradiance: np.ndarray,
 def split(checked: CheckedScene, patches: Patches, chosen: np.ndarray) -> Patches:
     """The front patches again, those in ``chosen`` as four children each, with back twins."""
     front = np.flatnonzero(patches.side > 0)
-    pieces = np.concatenate([patches.corners, patches.uv], axis=2)       # (p, 4, 5)
+    pieces = np.concatenate([patches.corners, patches.uv, patches.colours], axis=2)   # (p, 4, 8)
+    pieces_width = pieces.shape[2]
     keep = np.setdiff1d(front, chosen)
     parts, faces, triangles = [pieces[keep]], [patches.face[keep]], [patches.is_triangle[keep]]
     covered = [patches.covered[keep]]
     quads = chosen[~patches.is_triangle[chosen]]
     if len(quads):
-        children = np.einsum("gck,fkd->fgcd", _grid_weights(2, 2), pieces[quads]).reshape(-1, 4, 5)
+        children = np.einsum("gck,fkd->fgcd", _grid_weights(2, 2), pieces[quads]).reshape(-1, 4, pieces_width)
         parts.append(children)
         faces.append(np.repeat(patches.face[quads], 4))
         triangles.append(np.zeros(len(children), bool))
@@ -76,7 +77,7 @@ def split(checked: CheckedScene, patches: Patches, chosen: np.ndarray) -> Patche
     tris = chosen[patches.is_triangle[chosen]]
     if len(tris):
         children = np.einsum("gck,fkd->fgcd", _triangle_weights(2), pieces[tris][:, :3])
-        children = np.concatenate([children, children[:, :, 2:3]], axis=2).reshape(-1, 4, 5)
+        children = np.concatenate([children, children[:, :, 2:3]], axis=2).reshape(-1, 4, pieces_width)
         parts.append(children)
         faces.append(np.repeat(patches.face[tris], 4))
         triangles.append(np.ones(len(children), bool))

@@ -46,6 +46,8 @@ class Patches:
     covered : (p,) bool, pieces under something resting on or hanging just off their face
         (core/contacts.py); they share no shading node with the open pieces beside them
     layer : (p,) int64, the face's layer, -1 for plain diffuse; layers : the scene's
+    painted : (p,) bool, the base colour is a Color Attribute, interpolated from
+    colours : (p, 4, 3) float64, its value at the corners (zero where not painted)
     """
 
     corners: np.ndarray
@@ -68,6 +70,8 @@ class Patches:
     base: np.ndarray
     layer: np.ndarray
     layers: tuple
+    painted: np.ndarray
+    colours: np.ndarray
 
     def __len__(self) -> int:
         return len(self.areas)
@@ -147,6 +151,9 @@ class Patches:
                 uv = np.einsum("kc,kcd->kd", weights[chosen],
                                self.uv[patch[chosen, None], slots[chosen]])
                 result[chosen] = textures.lookup(texture, uv)
+        chosen = np.flatnonzero(self.painted[patch])
+        if len(chosen):
+            result[chosen] = np.einsum("kc,kcd->kd", weights[chosen], self.colours[patch[chosen, None], slots[chosen]])
         mu = np.ones(len(patch)) if mu is None else mu
         for index, layer in enumerate(self.layers):
             chosen = np.flatnonzero(self.layer[patch] == index)
@@ -197,7 +204,9 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
     pieces, piece_face, piece_tri = [], [], []
     # Texture coordinates ride along as two more coordinates of every corner.
     uv = np.zeros((len(corners), 2)) if scene.uv is None else np.asarray(scene.uv, float)
-    points = np.concatenate([v[corners], uv], axis=1)           # (c, 5) per corner
+    colour = np.zeros((len(corners), 3)) if scene.corner_colour is None else np.asarray(scene.corner_colour, float)
+    points = np.concatenate([v[corners], uv, colour], axis=1)   # (c, 8) per corner
+    pieces_width = points.shape[1]
 
     quads = points[starts[quad_faces][:, None] + np.arange(4)]
     xyz = quads[..., :3]
@@ -209,7 +218,7 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
         chosen = (m == mm) & (n == nn)
         weights = _grid_weights(mm, nn)                        # (mm*nn, 4, 4)
         pts = np.einsum("gck,fkd->fgcd", weights, quads[chosen])  # (faces, mm*nn, 4, 5)
-        pieces.append(pts.reshape(-1, 4, 5))
+        pieces.append(pts.reshape(-1, 4, pieces_width))
         piece_face.append(np.repeat(quad_faces[chosen], mm * nn))
         piece_tri.append(np.zeros(chosen.sum() * mm * nn, bool))
 
@@ -223,7 +232,7 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
             weights = _triangle_weights(int(kk))                 # (kk*kk, 3, 3)
             pts = np.einsum("gck,fkd->fgcd", weights, tris[chosen])
             pts = np.concatenate([pts, pts[:, :, 2:3]], axis=2)  # repeat the last corner
-            pieces.append(pts.reshape(-1, 4, 5))
+            pieces.append(pts.reshape(-1, 4, pieces_width))
             piece_face.append(np.repeat(tri_face[chosen], kk * kk))
             piece_tri.append(np.ones(chosen.sum() * kk * kk, bool))
     front = np.concatenate(pieces)
@@ -238,7 +247,7 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     back = np.flatnonzero(scene.two_sided[face])
     order = np.where(is_triangle[back, None], BACK_ORDER_TRIANGLE, BACK_ORDER_QUAD)
     both = np.concatenate([front, front[back[:, None], order]])
-    corners, uv = both[..., :3], both[..., 3:]
+    corners, uv, colours = both[..., :3], both[..., 3:5], both[..., 5:8]
     count = len(front)
     twin = np.full(len(corners), -1, np.int64)
     twin[back] = count + np.arange(len(back))
@@ -256,10 +265,15 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     base = scene.rho[face]
     for index, image in enumerate(scene.textures):
         base = _texture_means(base, texture == index, image, uv, is_triangle)
+    painted = np.zeros(len(face), bool) if scene.face_painted is None else scene.face_painted[face]
+    base[painted] = np.where(is_triangle[painted, None], colours[painted, :3].mean(axis=1),
+                             colours[painted].mean(axis=1))       # the mean of a bilinear map
+    colours = np.where(painted[:, None, None], colours, 0.0)
     layer = np.full(len(face), -1, np.int64) if scene.face_layer is None else scene.face_layer[face]
     return Patches(corners, is_triangle, centres, normals, areas, face, side, twin,
                    _transported(base, layer, scene.layers), scene.emission[face], nodes, node_positions,
-                   corner_nodes, uv, texture, tuple(scene.textures), covered, base, layer, tuple(scene.layers))
+                   corner_nodes, uv, texture, tuple(scene.textures), covered, base, layer, tuple(scene.layers),
+                   painted, colours)
 
 
 def _transported(base: np.ndarray, layer: np.ndarray, layers: tuple) -> np.ndarray:
@@ -274,7 +288,8 @@ def _transported(base: np.ndarray, layer: np.ndarray, layers: tuple) -> np.ndarr
 def same_geometry(one: Scene, other: Scene) -> bool:
     """Whether two scenes have the same faces in the same places (materials may differ)."""
     return all(np.array_equal(getattr(one, name), getattr(other, name))
-               for name in ("vertices", "face_starts", "corner_vertices", "two_sided", "surface", "uv"))
+               for name in ("vertices", "face_starts", "corner_vertices", "two_sided", "surface", "uv",
+                            "corner_colour", "face_painted"))
 
 
 def recoloured(patches: Patches, checked: CheckedScene) -> Patches:
@@ -284,6 +299,7 @@ def recoloured(patches: Patches, checked: CheckedScene) -> Patches:
     base = scene.rho[patches.face]
     for index, image in enumerate(scene.textures):
         base = _texture_means(base, texture == index, image, patches.uv, patches.is_triangle)
+    base[patches.painted] = patches.base[patches.painted]        # painted colours count as geometry
     layer = np.full(len(patches), -1, np.int64) if scene.face_layer is None else scene.face_layer[patches.face]
     return replace(patches, rho=_transported(base, layer, scene.layers), emission=scene.emission[patches.face],
                    texture=texture, textures=tuple(scene.textures), base=base, layer=layer,

@@ -123,6 +123,9 @@ class Scene:
         base colour (Principled's specular layer, metal, coat; core/layers.py), -1 for a
         plain diffuse face; ``rho`` is then the base colour under the layers
     layers : tuple of core.layers.Layer
+    corner_colour : (c, 3) float64 linear, a base colour per corner (a Color Attribute),
+        used on the faces where ``face_painted`` is set instead of ``rho``
+    face_painted : (f,) bool
     """
 
     vertices: np.ndarray
@@ -141,6 +144,8 @@ class Scene:
     textures: tuple = ()
     face_layer: np.ndarray | None = None
     layers: tuple = ()
+    corner_colour: np.ndarray | None = None
+    face_painted: np.ndarray | None = None
 
     @property
     def face_count(self) -> int:
@@ -218,6 +223,11 @@ def check(scene: Scene) -> CheckedScene:
                                          or scene.face_layer.max(initial=-1) >= len(scene.layers)
                                          or scene.face_layer.min(initial=0) < -1):
         raise SceneError(f"face_layer must be ({f},) and index the {len(scene.layers)} layers or be -1")
+    if scene.face_painted is not None:
+        if np.shape(scene.face_painted) != (f,) or np.shape(scene.corner_colour) != (len(corners), 3):
+            raise SceneError(f"painted faces need face_painted ({f},) and corner_colour ({len(corners)}, 3)")
+        _check_range("painted colour", scene.corner_colour, 0.0, 1.0, "keep colour attributes between 0 and 1",
+                     items="corners")
     lamps = scene.lamps
     if len(lamps) and not (np.isfinite(lamps.position).all() and np.isfinite(lamps.power).all()
                            and (lamps.power >= 0).all()):

@@ -1,4 +1,4 @@
-"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box, still life, furnished room, everyday room.
+"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box, still life, furnished room, everyday room, painted low-poly.
 
 Run with the project's Python (bpy 5.0 as a module)::
 
@@ -581,8 +581,63 @@ def everyday_room() -> bpy.types.Scene:
     return scene
 
 
+def painted_lowpoly() -> bpy.types.Scene:
+    """Low-poly, vertex-painted: every colour is a Color Attribute read by the default
+    Principled BSDF (how low-poly artists colour), under a sun and a pale sky.
+
+    A 2 × 2 m ground of 8 × 8 faces painted per corner (a smooth green-to-sand blend), a
+    low-poly rock (icosphere, one subdivision) painted per face, and a cone tree.
+    """
+    scene = new_scene()
+
+    def painted(name: str) -> bpy.types.Material:
+        material = principled_material(name, (0.8, 0.8, 0.8), roughness=0.5, specular=None)
+        nodes, links = material.node_tree.nodes, material.node_tree.links
+        attribute = nodes.new("ShaderNodeVertexColor")
+        attribute.layer_name = "Paint"
+        links.new(attribute.outputs["Color"], nodes["Principled BSDF"].inputs["Base Color"])
+        return material
+
+    def paint(mesh: bpy.types.Mesh, colour_of) -> None:
+        """A CORNER-domain Color Attribute "Paint": colour_of(corner position, face centre)."""
+        layer = mesh.color_attributes.new("Paint", "FLOAT_COLOR", "CORNER")
+        colours = []
+        for polygon in mesh.polygons:
+            for loop in polygon.loop_indices:
+                vertex = mesh.vertices[mesh.loops[loop].vertex_index].co
+                colours.append((*colour_of(np.array(vertex), np.array(polygon.center)), 1.0))
+        layer.data.foreach_set("color", np.asarray(colours, np.float32).ravel())
+        mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index = 0
+
+    ground = bmesh_mesh("Ground", lambda bm: bmesh.ops.create_grid(bm, x_segments=8, y_segments=8, size=1.0),
+                        painted("Ground Paint"))
+    grass, sand = np.array([0.15, 0.45, 0.1]), np.array([0.75, 0.6, 0.35])
+    paint(ground, lambda p, c: tuple(grass + (sand - grass) * (p[0] + 1.0) / 2.0))
+    mesh_object(scene, "Ground", ground)
+    rock = bmesh_mesh("Rock", lambda bm: bmesh.ops.create_icosphere(bm, subdivisions=1, radius=0.35),
+                      painted("Rock Paint"))
+    paint(rock, lambda p, c: (0.35 + 0.25 * (c[2] > 0), 0.33 + 0.2 * (c[0] > 0), 0.3))
+    obj = mesh_object(scene, "Rock", rock)
+    obj.location = (-0.4, 0.2, 0.0)
+    sit_on_floor(obj)
+    tree = bmesh_mesh("Tree", lambda bm: bmesh.ops.create_cone(bm, cap_ends=True, segments=6, radius1=0.3,
+                                                               radius2=0.0, depth=1.0), painted("Tree Paint"))
+    paint(tree, lambda p, c: (0.1, 0.3 + 0.2 * (p[2] + 0.5), 0.12))
+    obj = mesh_object(scene, "Tree", tree)
+    obj.location = (0.45, 0.1, 0.0)
+    sit_on_floor(obj)
+    light_object(scene, "Sun", "SUN", 3.0, look_at((2.0, -1.5, 3.0), (0.0, 0.0, 0.0)), angle=0.0)
+    set_world(scene, (0.6, 0.75, 1.0), 0.5)
+    camera_object(scene, "Camera", Camera(matrix_world=look_at((0.0, -2.6, 1.6), (0.0, 0.0, 0.25)),
+                                          lens_mm=35.0, resolution_x=640, resolution_y=480))
+    scene.view_settings.view_transform = "Standard"
+    reference_render(scene, samples_per_pixel=128, bounces=32)
+    return scene
+
+
 SCENES = {"cornell_box": cornell_box, "furnace_box": furnace_box, "still_life": still_life,
-          "furnished_room": furnished_room, "everyday_room": everyday_room}
+          "furnished_room": furnished_room, "everyday_room": everyday_room,
+          "painted_lowpoly": painted_lowpoly}
 
 
 def save(path: pathlib.Path) -> None:

@@ -1,5 +1,7 @@
 """Subdivision keeps area and orientation; nodes average only within a surface and side."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -77,3 +79,21 @@ def test_node_values_are_area_weighted_means():
     assert np.allclose(corners[shared], 2.0)
     assert np.allclose(corners[scene.vertices[scene.corner_vertices][:, 0] == 0], 1.0)
     assert np.allclose(shading.radiance(np.full((1, 3), np.pi)), 1.0)
+
+
+def test_painted_faces_interpolate_their_corner_colours():
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    colours = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [1.0, 1.0, 1.0]])
+    scene = Scene.from_polygons([quad], rho=(0.5,) * 3, sky=np.ones(3))
+    scene = replace(scene, corner_colour=colours, face_painted=np.array([True]))
+    patches = subdivide(check(scene), 0.5)                       # 2 × 2 patches
+    front = np.flatnonzero(patches.side > 0)
+    # bilinear: a patch's mean is the colour at its centre, and the whole face's mean is the corners'
+    centres = patches.centres[front, :2]
+    expected = ((1 - centres[:, 0:1]) * (1 - centres[:, 1:2]) * colours[0] + centres[:, 0:1] * (1 - centres[:, 1:2])
+                * colours[1] + centres[:, 0:1] * centres[:, 1:2] * colours[2]
+                + (1 - centres[:, 0:1]) * centres[:, 1:2] * colours[3])
+    assert np.allclose(patches.base[front], expected)
+    assert np.allclose(patches.base[front].mean(axis=0), colours.mean(axis=0))
+    corner = patches.albedo(front[:1], np.array([[0, 1, 2]]), np.array([[1.0, 0.0, 0.0]]))
+    assert np.allclose(corner, patches.colours[front[0], 0])

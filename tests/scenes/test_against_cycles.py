@@ -436,3 +436,30 @@ def test_an_everyday_room_matches_the_diffuse_part_of_cycles(tmp_path, cache):
     panel = {name: key for key, name in names.items()}["Light Panel"]
     keep = cr.interior_mask(index != panel, True, erode=1)          # no panel pixel within 1 px
     np.testing.assert_allclose(goral[keep].mean(axis=0), passes["radiance"][keep].mean(axis=0), rtol=0.03)
+
+
+# sample_scenes/painted_lowpoly.blend: every base colour a Color Attribute (per corner on
+# the ground, per face on the rock), default Principled, a sun and a sky. Measured with
+# bpy 5.0.1 at medium: objects −0.4 … −0.1 % against Cycles' diffuse part.
+
+def test_a_vertex_painted_scene_matches_the_diffuse_part_of_cycles(tmp_path, cache):
+    source = tmp_path / "painted_lowpoly.blend"
+    shutil.copy(blends.SAMPLES / "painted_lowpoly.blend", source)
+    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
+    bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
+    scene = cr.configure_reference(bpy.context.scene, samples=256, resolution=(96, 72), glossy_bounces=64)
+    passes = cr.diffuse_part(scene)
+    index, names = passes["object_index"], passes["names"]
+    cycles = cr.per_object_mean(passes["radiance"], index, names)
+    ours = cr.per_object_mean(goral, index, names)
+    rows = [(name, cycles[name], ours[name], None) for name in cycles]
+    print(f"\npainted low-poly\n{table(rows)}")
+    assert set(cycles) == {"Ground", "Rock", "Tree"}
+    for name in cycles:
+        assert relative_error(ours[name], cycles[name]).max() < 0.03, f"{name}\n{table(rows)}"
+    # the ground's blend from grass to sand, half by half of its pixels
+    ground = cr.interior_mask(index, {n: k for k, n in names.items()}["Ground"], erode=1)
+    columns = np.flatnonzero(ground.any(axis=0))
+    middle = columns[len(columns) // 2]
+    for half in (ground & (np.arange(96) < middle)[None, :], ground & (np.arange(96) >= middle)[None, :]):
+        assert relative_error(goral[half].mean(axis=0), passes["radiance"][half].mean(axis=0)).max() < 0.03

@@ -157,6 +157,17 @@ def linked_mesh(tmp_path):
     return blends.save(tmp_path / "linking.blend")
 
 
+def unpainted(tmp_path):
+    scene = blends.empty_scene()
+    mat = blends.material("Paint")
+    attribute = mat.node_tree.nodes.new("ShaderNodeVertexColor")
+    attribute.layer_name = "Col"
+    mat.node_tree.links.new(attribute.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    blends.plane(scene, "Bare", mat=mat)
+    blends.world(scene, (1.0, 1.0, 1.0), 1.0)
+    return blends.save(tmp_path / "unpainted.blend")
+
+
 @pytest.mark.parametrize("build, extra, message", [
     (unlit, [], "goral: error: nothing lights the scene: give a material emission, add a light, or set a "
                 "world colour"),
@@ -165,6 +176,8 @@ def linked_mesh(tmp_path):
     (zero_area, [], "goral: error: all 1 faces have zero area"),
     (no_camera, ["--render", "view.png"], "goral: error: scene 'Scene' has no camera to render from"),
     (linked_mesh, [], "goral: error: object 'Shared' uses a library-linked mesh"),
+    (unpainted, [], "goral: error: object 'Bare': its material reads the Color Attribute 'Col', which the "
+                    "mesh does not have"),
 ])
 def test_bad_scenes_fail_with_one_clear_line_and_write_nothing(tmp_path, build, extra, message):
     source = build(tmp_path)
