@@ -112,6 +112,11 @@ def available_looks(view: str = "Standard", config: str | os.PathLike | None = N
     return ["None"] + (own or [n for n in names if " - " not in n])
 
 
+# Rec.709 / sRGB primaries and D65 white (x, y each of red, green, blue, white): the
+# EXR standard's way to say what linear RGB an image holds.
+REC709_CHROMATICITIES = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
+
+
 def write_exr(path: str | os.PathLike, rgb: np.ndarray, *, half: bool = True) -> Path:
     """Write linear scene-referred Rec.709 RGB as a ZIP-compressed OpenEXR file.
 
@@ -139,7 +144,9 @@ def write_exr(path: str | os.PathLike, rgb: np.ndarray, *, half: bool = True) ->
             f"image values reach {np.nanmax(np.abs(pixels)):.6g}, beyond half float's {HALF_MAX:g}; "
             "write with half=False"
         )
-    _write_atomically(path, "openexr", pixels, "half" if half else "float", {"compression": "zip"})
+    _write_atomically(path, "openexr", pixels, "half" if half else "float",
+                      {"compression": "zip", "oiio:ColorSpace": "lin_rec709",
+                       "chromaticities": REC709_CHROMATICITIES})
     return path
 
 
@@ -168,7 +175,12 @@ def write_png(
     shown = to_display(rgb, view=view, look=look, exposure=exposure, gamma=gamma, display=display, config=config)
     # Blender's unit_float_to_uchar_clamp: round half up, clamp to [0, 255].
     codes = np.floor(np.clip(shown, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-    _write_atomically(path, "png", codes, "uint8", {})
+    # The encoding is the display's (sRGB for Blender's default display, whatever the
+    # view); the view and look that made it are recorded beside it.
+    _write_atomically(path, "png", codes, "uint8",
+                      {"oiio:ColorSpace": "sRGB" if display == "sRGB" else display,
+                       "ImageDescription": f"Goral render; display {display}, view {view}, look {look}, "
+                                           f"exposure {exposure:g}, gamma {gamma:g}"})
     return path
 
 
@@ -316,7 +328,10 @@ def _write_atomically(
     height, width = pixels.shape[:2]
     spec = oiio.ImageSpec(width, height, 3, pixel_type)
     for key, value in attributes.items():
-        spec.attribute(key, value)
+        if isinstance(value, tuple):
+            spec.attribute(key, oiio.TypeDesc(f"float[{len(value)}]"), value)
+        else:
+            spec.attribute(key, value)
     try:
         out = oiio.ImageOutput.create(format_name)
         if out is None:

@@ -177,3 +177,14 @@ def test_failure_after_writing_leaves_no_partial_file(tmp_path, monkeypatch, suf
         write(target, grey(RAMP))
     assert [p.name for p in tmp_path.iterdir()] == [target.name]
     assert target.read_bytes() == b"old"
+
+
+def test_written_images_say_which_colours_they_hold(tmp_path):
+    exr = images.write_exr(tmp_path / "linear.exr", np.full((2, 2, 3), 0.5, np.float32))
+    png = images.write_png(tmp_path / "shown.png", np.full((2, 2, 3), 0.5, np.float32), view="Standard")
+    spec = oiio.ImageInput.open(str(exr)).spec()
+    assert spec.getattribute("oiio:ColorSpace") == "lin_rec709"
+    assert np.allclose(spec.getattribute("chromaticities"), images.REC709_CHROMATICITIES, atol=1e-6)
+    spec = oiio.ImageInput.open(str(png)).spec()
+    assert spec.getattribute("oiio:ColorSpace") == "sRGB"
+    assert "view Standard" in spec.getattribute("ImageDescription")
