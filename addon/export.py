@@ -61,6 +61,7 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
     texture_index: dict[str, int] = {}
     textures: list[np.ndarray] = []
     layer_index: dict = {}
+    sampling: list[tuple] = []
     config = images.find_config()
     face_offset = corner_offset = surface_offset = 0
     for instance in depsgraph.object_instances:
@@ -82,6 +83,7 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
             if image.name not in texture_index:
                 texture_index[image.name] = len(textures)
                 textures.append(image_pixels(image, config))
+                sampling.append(part["samplings"][image.name])
         part["face_texture"] = np.array([texture_index[name] if name else -1 for name in part.pop("texture_names")],
                                         np.int64)
         part["face_layer"] = np.array([-1 if layer is None else layer_index.setdefault(layer, len(layer_index))
@@ -107,7 +109,10 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
     warnings += reader.warnings()
     lamps, emitters = export_lights(depsgraph, warnings)
     sky = export_sky(scene, warnings)
-    return Export(_join(parts, lamps, emitters, sky, textures, tuple(layer_index)), objects, warnings)
+    for part in parts:
+        part.pop("samplings")
+    return Export(_join(parts, lamps, emitters, sky, textures, tuple(layer_index), tuple(sampling)), objects,
+                  warnings)
 
 
 def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict | None:
@@ -152,6 +157,7 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
         "face_layers": [surfaces[i].layer for i in material_index],
         "face_painted": painted, "corner_colour": colour[loop_of_corner],
         "images": [s.texture for s in surfaces if s.texture is not None],
+        "samplings": {s.texture.name: s.sampling for s in surfaces if s.texture is not None},
         "loop_of_corner": loop_of_corner, "local_positions": local,
         "corner_vertex_local": loop_vertex[loop_of_corner], "polygon_count": p,
         "material_index": material_index,
@@ -239,7 +245,7 @@ def _get(collection, attribute: str, size: int, dtype) -> np.ndarray:
     return values
 
 
-def _join(parts: list[dict], lamps, emitters, sky, textures, layers) -> Scene:
+def _join(parts: list[dict], lamps, emitters, sky, textures, layers, sampling) -> Scene:
     vertex_offsets = np.cumsum([0] + [len(p["vertices"]) for p in parts])[:-1]
     corner_offsets = np.cumsum([0] + [len(p["corner_vertices"]) for p in parts])[:-1]
     return Scene(
@@ -255,6 +261,7 @@ def _join(parts: list[dict], lamps, emitters, sky, textures, layers) -> Scene:
         uv=np.concatenate([p["uv"] for p in parts]),
         face_texture=np.concatenate([p["face_texture"] for p in parts]),
         textures=tuple(textures),
+        texture_sampling=sampling,
         face_layer=np.concatenate([p["face_layer"] for p in parts]),
         layers=layers,
         corner_colour=np.concatenate([p["corner_colour"] for p in parts]),

@@ -27,6 +27,7 @@ class Surface:
     two_sided: bool = True    # Backface Culling on: the back is not a surface (a room's outside)
     layer: Layer | None = None  # specular layer, metal and coat over the base (core/layers.py)
     painted: str | None = None  # the base colour is this Color Attribute ("": the render one)
+    sampling: tuple = ("Linear", "REPEAT")  # the Image Texture node's interpolation, extension
 
 
 @dataclass
@@ -63,8 +64,9 @@ class MaterialReader:
             found.append("transmissive materials: the light they transmit is lost (radiosity "
                          f"carries reflected light only): {', '.join(sorted(self.not_diffuse))}")
         if self.approximate:
-            found.append("materials whose Metallic, Roughness, IOR, Specular, Transmission or Coat "
-                         "input is driven by nodes, baked with the input's own value: "
+            found.append("materials read approximately (a Metallic, Roughness, IOR, Specular, Transmission "
+                         "or Coat input driven by nodes, baked with the input's own value; or an image "
+                         "texture projected other than Flat or mapped by nodes, read through the UV map): "
                          f"{', '.join(sorted(self.approximate))}")
         if self.fallbacks:
             found.append("materials with node set-ups Goral does not read, baked with their base "
@@ -94,15 +96,17 @@ def _read_shader(node) -> Surface | None:
     """ρ and emission of a shader node; None (or _Unreadable) where Goral cannot tell."""
     kind = node.bl_idname
     if kind == "ShaderNodeBsdfPrincipled":
-        rho, texture, uv_map, painted = _base_colour(node.inputs["Base Color"])
+        rho, texture, uv_map, painted, sampling = _base_colour(node.inputs["Base Color"])
         emission = _scaled(_plain_colour(node.inputs["Emission Color"]),
                            _plain_value(node.inputs["Emission Strength"]))
         layer, approximate, transmissive = _principled_layer(node, rho)
-        return Surface(rho, emission, texture, uv_map, not_diffuse=transmissive, approximate=approximate,
-                       layer=layer, painted=painted)
+        return Surface(rho, emission, texture, uv_map, not_diffuse=transmissive,
+                       approximate=approximate or sampling is None, layer=layer, painted=painted,
+                       sampling=sampling or ("Linear", "REPEAT"))
     if kind == "ShaderNodeBsdfDiffuse":
-        rho, texture, uv_map, painted = _base_colour(node.inputs["Color"])
-        return Surface(rho, BLACK, texture, uv_map, painted=painted)
+        rho, texture, uv_map, painted, sampling = _base_colour(node.inputs["Color"])
+        return Surface(rho, BLACK, texture, uv_map, painted=painted, approximate=sampling is None,
+                       sampling=sampling or ("Linear", "REPEAT"))
     if kind == "ShaderNodeEmission":
         emission = _scaled(_plain_colour(node.inputs["Color"]), _plain_value(node.inputs["Strength"]))
         return Surface(BLACK, emission)
@@ -152,13 +156,21 @@ def _own_value(socket) -> tuple[float, bool]:
     return float(socket.default_value), socket.is_linked
 
 
-def _base_colour(socket) -> tuple[tuple, bpy.types.Image | None, str, str | None]:
-    """A base colour socket: its value, or an Image Texture's image and UV map, or the name
-    of the Color Attribute (vertex paint) plugged into it."""
+def _base_colour(socket) -> tuple:
+    """A base colour socket: its value, or an Image Texture's image, UV map and sampling
+    (None where Goral reads it only approximately: a projection other than Flat, or
+    coordinates from nodes other than a UV Map), or the name of the Color Attribute
+    (vertex paint) plugged into it."""
     node = _linked_node(socket)
     if node is not None and node.bl_idname == "ShaderNodeVertexColor":
-        return GREY, None, "", node.layer_name
-    return (*_colour_input(socket), None)
+        return GREY, None, "", node.layer_name, ("Linear", "REPEAT")
+    rho, image, uv_map = _colour_input(socket)
+    sampling = ("Linear", "REPEAT")
+    if image is not None:
+        vector = _linked_node(node.inputs["Vector"])
+        exact = node.projection == "FLAT" and (vector is None or vector.bl_idname == "ShaderNodeUVMap")
+        sampling = (node.interpolation, node.extension) if exact else None
+    return rho, image, uv_map, None, sampling
 
 
 def _colour_input(socket) -> tuple[tuple, bpy.types.Image | None, str]:

@@ -72,6 +72,11 @@ class Patches:
     layers: tuple
     painted: np.ndarray
     colours: np.ndarray
+    texture_sampling: tuple = ()
+
+    def sampling(self, index: int) -> tuple:
+        """(interpolation, extension) of texture ``index``."""
+        return self.texture_sampling[index] if index < len(self.texture_sampling) else ("Linear", "REPEAT")
 
     def __len__(self) -> int:
         return len(self.areas)
@@ -150,7 +155,7 @@ class Patches:
             if len(chosen):
                 uv = np.einsum("kc,kcd->kd", weights[chosen],
                                self.uv[patch[chosen, None], slots[chosen]])
-                result[chosen] = textures.lookup(texture, uv)
+                result[chosen] = textures.lookup(texture, uv, self.sampling(index))
         chosen = np.flatnonzero(self.painted[patch])
         if len(chosen):
             result[chosen] = np.einsum("kc,kcd->kd", weights[chosen], self.colours[patch[chosen, None], slots[chosen]])
@@ -264,7 +269,7 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     texture = np.full(len(face), -1, np.int64) if scene.face_texture is None else scene.face_texture[face]
     base = scene.rho[face]
     for index, image in enumerate(scene.textures):
-        base = _texture_means(base, texture == index, image, uv, is_triangle)
+        base = _texture_means(base, texture == index, image, uv, is_triangle, _sampling(scene, index))
     painted = np.zeros(len(face), bool) if scene.face_painted is None else scene.face_painted[face]
     base[painted] = np.where(is_triangle[painted, None], colours[painted, :3].mean(axis=1),
                              colours[painted].mean(axis=1))       # the mean of a bilinear map
@@ -273,7 +278,11 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     return Patches(corners, is_triangle, centres, normals, areas, face, side, twin,
                    _transported(base, layer, scene.layers), scene.emission[face], nodes, node_positions,
                    corner_nodes, uv, texture, tuple(scene.textures), covered, base, layer, tuple(scene.layers),
-                   painted, colours)
+                   painted, colours, tuple(scene.texture_sampling))
+
+
+def _sampling(scene: Scene, index: int) -> tuple:
+    return scene.texture_sampling[index] if index < len(scene.texture_sampling) else ("Linear", "REPEAT")
 
 
 def _transported(base: np.ndarray, layer: np.ndarray, layers: tuple) -> np.ndarray:
@@ -298,15 +307,15 @@ def recoloured(patches: Patches, checked: CheckedScene) -> Patches:
     texture = np.full(len(patches), -1, np.int64) if scene.face_texture is None else scene.face_texture[patches.face]
     base = scene.rho[patches.face]
     for index, image in enumerate(scene.textures):
-        base = _texture_means(base, texture == index, image, patches.uv, patches.is_triangle)
+        base = _texture_means(base, texture == index, image, patches.uv, patches.is_triangle, _sampling(scene, index))
     base[patches.painted] = patches.base[patches.painted]        # painted colours count as geometry
     layer = np.full(len(patches), -1, np.int64) if scene.face_layer is None else scene.face_layer[patches.face]
     return replace(patches, rho=_transported(base, layer, scene.layers), emission=scene.emission[patches.face],
                    texture=texture, textures=tuple(scene.textures), base=base, layer=layer,
-                   layers=tuple(scene.layers))
+                   layers=tuple(scene.layers), texture_sampling=tuple(scene.texture_sampling))
 
 
-def _texture_means(rho, chosen, image, uv, is_triangle, per_axis: int = 4) -> np.ndarray:
+def _texture_means(rho, chosen, image, uv, is_triangle, sampling, per_axis: int = 4) -> np.ndarray:
     """Reflectance of textured patches: the texture's mean over per_axis² points of each."""
     patch = np.flatnonzero(chosen)
     if len(patch) == 0:
@@ -315,7 +324,7 @@ def _texture_means(rho, chosen, image, uv, is_triangle, per_axis: int = 4) -> np
     repeated = np.repeat(patch, len(centres))
     coordinates = _map_square(uv[repeated], is_triangle[repeated], np.tile(centres, (len(patch), 1)))
     rho = rho.copy()
-    rho[patch] = textures.lookup(image, coordinates).reshape(len(patch), len(centres), 3).mean(axis=1)
+    rho[patch] = textures.lookup(image, coordinates, sampling).reshape(len(patch), len(centres), 3).mean(axis=1)
     return rho
 
 

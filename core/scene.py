@@ -119,6 +119,8 @@ class Scene:
     textures : tuple of (h, w, 3) images, row 0 at the top, repeating: float32 linear, or
         uint8 sRGB-encoded (decoded after interpolation, as Cycles does);
         a textured face's reflectance is the texture's mean over each patch
+    texture_sampling : (interpolation, extension) of each texture as its Image Texture
+        node has them (core/textures.py); empty: Linear, Repeat for all
     face_layer : (f,) int64, index into ``layers`` of what a face's material lays over its
         base colour (Principled's specular layer, metal, coat; core/layers.py), -1 for a
         plain diffuse face; ``rho`` is then the base colour under the layers
@@ -142,6 +144,7 @@ class Scene:
     uv: np.ndarray | None = None
     face_texture: np.ndarray | None = None
     textures: tuple = ()
+    texture_sampling: tuple = ()
     face_layer: np.ndarray | None = None
     layers: tuple = ()
     corner_colour: np.ndarray | None = None
