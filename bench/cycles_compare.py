@@ -5,7 +5,7 @@ Usage::
     .venv/bin/python bench/cycles_compare.py [--scene sample_scenes/cornell_box.blend]
         [--resolution 320x240] [--samples 16 64 256 1024] [--reference-samples 2048]
         [--qualities draft medium high] [--goral-args="--method sparse"] [--out out/bench/cycles_compare]
-        [--quick]
+        [--diffuse-part] [--quick]
 
 What runs:
 
@@ -90,11 +90,17 @@ cr = load_cycles_reference()
 # ---------------------------------------------------------------------------
 
 def render_cycles(scene: bpy.types.Scene, samples: int, seed: int, resolution: tuple[int, int],
-                  bounces: int, threads: int, path: Path) -> tuple[dict, float]:
-    """One Cycles render of the scene camera; its passes (see ``render_passes``) and wall seconds."""
-    cr.configure_reference(scene, samples=samples, resolution=resolution, bounces=bounces, seed=seed)
+                  bounces: int, threads: int, path: Path, diffuse: bool = False) -> tuple[dict, float]:
+    """One Cycles render of the scene camera; its passes (see ``render_passes``) and wall
+    seconds. ``diffuse``: glossy paths bounce too, and the radiance is the diffuse part
+    (``cycles_reference.diffuse_part``), timed as the one render it would take with passes."""
+    cr.configure_reference(scene, samples=samples, resolution=resolution, bounces=bounces, seed=seed,
+                           glossy_bounces=bounces if diffuse else 0)
     scene.render.threads_mode = "FIXED"
     scene.render.threads = threads
+    if diffuse:
+        passes = cr.diffuse_part(scene, path)
+        return passes, passes["seconds"]
     clock = time.perf_counter()
     passes = cr.render_passes(scene, path)
     return passes, time.perf_counter() - clock
@@ -340,6 +346,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)),
                         help="Cycles render threads (default: the usable cores, %(default)s)")
     parser.add_argument("--block", type=int, default=8, help="block size of the block error (default: 8)")
+    parser.add_argument("--diffuse-part", action="store_true",
+                        help="compare with the diffuse part of Cycles' renders (glossy paths bounce; for "
+                        "glossy materials such as the default Principled BSDF, docs/materials.md)")
     parser.add_argument("--out", type=Path, default=Path("out/bench/cycles_compare"),
                         help="folder for results.json, the plot and the images (default: %(default)s)")
     parser.add_argument("--quick", action="store_true",
@@ -373,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
     bpy.ops.wm.open_mainfile(filepath=str(scene_path), load_ui=False)
     scene = bpy.context.scene
     render = lambda samples, seed, name: render_cycles(scene, samples, seed, args.resolution, args.bounces,
-                                                       args.threads, out / name)
+                                                       args.threads, out / name, args.diffuse_part)
     print(f"Cycles reference: {args.reference_samples} samples at {args.resolution[0]}x{args.resolution[1]}",
           flush=True)
     reference, reference_seconds = render(args.reference_samples, 1, "cycles_reference.exr")

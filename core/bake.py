@@ -190,22 +190,25 @@ class Bake:
         do not show)."""
         return self.patches.shown() * self.irradiance / np.pi + self.patches.emission
 
-    def pixel_direct(self, run: JobRunner = run_here):
-        """What a render needs to light samples by lamps directly where a lamp's shadow edge
-        crosses a patch, or None without lamps or a final gather (``render.PixelDirect``).
+    def pixel_direct(self):
+        """What a render needs to light samples directly where a shadow edge or a light's
+        falloff crosses a patch, or None without lights or a final gather
+        (``render.PixelDirect``).
 
-        Lamps only: their shadows are hard, one ray per sample finds them exactly. The soft
-        light of area lights and emissive faces interpolates well between the nodes, and
-        would cost a contour integral per sample.
+        Lamps by one shadow ray per sample (their shadows are hard); area lights and
+        emissive faces integrated exactly (the contour integral) with PIXEL_SHADOW_RAYS
+        shadow rays per sample, which the samples of a pixel average.
         """
         from .render import PixelDirect
 
         scene = self.checked.scene
-        if self.gather is None or not len(scene.lamps):
+        faces = lighting.face_emitters(self.checked)
+        faces = faces if faces is not None else AreaEmitters.none()
+        if self.gather is None or not (len(scene.lamps) or len(scene.area_emitters) or len(faces)):
             return None
-        lamps = lighting.DirectLights(scene.lamps, AreaEmitters.none(), AreaEmitters.none(), np.zeros(3))
-        at_nodes = gather.direct(self.geometry, lamps, self.gather, self.settings.form_factors.seed, run)
-        return PixelDirect.where_sharp(self.patches, lamps, at_nodes, self.gather.frames.normals)
+        lights = lighting.DirectLights(scene.lamps, scene.area_emitters, faces, np.zeros(3), PIXEL_SHADOW_RAYS)
+        # The nodes' own direct light (the same lights) is what the samples replace.
+        return PixelDirect.where_sharp(self.patches, lights, self.node_direct, self.gather.frames.normals)
 
     @property
     def form_factors(self) -> np.ndarray:
@@ -457,6 +460,11 @@ def _direct_reflectance(patches: Patches, lights) -> np.ndarray:
         chosen = patches.layer == index
         rho[chosen] = layers.direct_transport(layer, patches.base[chosen], weights[chosen], cosines[chosen])
     return rho
+
+
+# Shadow rays per camera sample and area light where light is computed per sample: a
+# pixel's samples (aa²) average their noise.
+PIXEL_SHADOW_RAYS = 4
 
 
 def display_shadow_rays(gather_rays: int) -> int:

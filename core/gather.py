@@ -41,7 +41,7 @@ class NodeFrames:
 
     Attributes
     ----------
-    points : (q, 3) float64, nodes moved INSET towards their patches' area-weighted centre
+    points : (q, 3) float64, nodes moved INSET towards the centre of their largest patch
     inner : (q, 3) float64, the same moved INNER of the way (for buried nodes)
     normals : (q, 3) float64, unit, the area-weighted mean of the patches' normals
     patch : (q,) int64, the largest patch at the node (how far rays must start off it)
@@ -109,15 +109,16 @@ def node_frames(patches: Patches) -> NodeFrames:
     node = patches.nodes[slots]
     owner = np.broadcast_to(np.arange(len(patches))[:, None], patches.nodes.shape)[slots]
     weight = patches.areas[owner]
-    total = np.maximum(np.bincount(node, weight, minlength=q), 1e-300)
-    centre = np.stack([np.bincount(node, weight * patches.centres[owner, k], minlength=q) for k in range(3)], 1)
     normal = np.stack([np.bincount(node, weight * patches.normals[owner, k], minlength=q) for k in range(3)], 1)
     length = np.linalg.norm(normal, axis=1, keepdims=True)
-    towards = centre / total[:, None] - patches.node_positions
     largest = np.lexsort((-weight, node))                      # by node, largest patch first
     first = np.unique(node[largest], return_index=True)[1]
     patch = np.zeros(q, np.int64)
     patch[node[largest][first]] = owner[largest][first]
+    # Towards the centre of the node's largest patch: the point stays on that patch. (The
+    # mean centre of all its patches lies inside a curved surface, under the patches: a
+    # sphere's nodes gathered from inside it and went black.)
+    towards = patches.centres[patch] - patches.node_positions
     inset = np.where(_on_outlines(patches, patch)[:, None], INNER, INSET)
     return NodeFrames(patches.node_positions + inset * towards, patches.node_positions + INNER * towards,
                       normal / np.where(length > 0, length, 1), patch)

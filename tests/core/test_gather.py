@@ -117,3 +117,46 @@ def test_a_node_buried_in_another_object_gathers_from_inside_its_own_patches():
     outside = [n for n in corner if patches.node_positions[n, 0] < -0.45]
     for node in outside:
         assert np.allclose(rows.points[node], frames.points[node])
+
+
+def uv_sphere(radius=0.5, segments=16, rings=8, centre=(0.0, 0.0, 0.0)):
+    """Quads (and pole triangles) of a UV sphere, facing out."""
+    theta = np.linspace(0, np.pi, rings + 1)
+    phi = np.linspace(0, 2 * np.pi, segments + 1)
+    point = lambda t, p: np.asarray(centre) + radius * np.array([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p),
+                                                                 np.cos(t)])
+    faces = []
+    for i in range(rings):
+        for j in range(segments):
+            corners = [point(theta[i], phi[j]), point(theta[i + 1], phi[j]), point(theta[i + 1], phi[j + 1]),
+                       point(theta[i], phi[j + 1])]
+            if i == 0:
+                corners = corners[:3]
+            elif i == rings - 1:
+                corners = [corners[0], corners[1], corners[3]]
+            faces.append(np.array(corners))
+    return faces
+
+
+def test_a_smooth_spheres_nodes_gather_from_its_surface_not_inside_it():
+    """A node's gathering point moves onto one of its patches: the mean centre of all of
+    them lies inside a curved surface, where every shadow ray is blocked."""
+    faces = uv_sphere()
+    lamp = (0.0, 0.0, 3.0)
+    scene = Scene.from_polygons(faces, rho=(0.5,) * 3, surface=np.zeros(len(faces), np.int64),
+                                lamps=Lamps.make([{"kind": "point", "position": lamp, "power": (100.0,) * 3,
+                                                   "soft_falloff": False}]))
+    patches = subdivide(check(scene), 1.0)                        # one patch per face
+    geometry = PatchGeometry(patches)
+    frames = gather.node_frames(patches)
+    lights = DirectLights(scene.lamps, AreaEmitters.none(), AreaEmitters.none(), np.zeros(3))
+    matrix = gather.gather_matrix(geometry, frames, rays=16)
+    found = gather.GatherMap(frames, matrix, gather.gathered_points(matrix), matrix.summaries()[0], 16)
+    direct = gather.direct(geometry, lights, found)[:, 0]
+    front = np.unique(patches.nodes[patches.side > 0])
+    offset = np.asarray(lamp) - found.points[front]
+    cosine = np.einsum("kd,kd->k", frames.normals[front], offset) / np.linalg.norm(offset, axis=1)
+    lit = cosine > 0.2                                            # well inside the lit half
+    by_hand = 100.0 / (4 * np.pi) * cosine / np.einsum("kd,kd->k", offset, offset)
+    assert lit.sum() > 20
+    assert direct[front][lit] == pytest.approx(by_hand[lit], rel=1e-9)

@@ -377,7 +377,7 @@ def emission_override(scene: bpy.types.Scene, attribute: str = "Goral"):
         bpy.data.materials.remove(material)
 
 
-def diffuse_part(scene: bpy.types.Scene) -> dict:
+def diffuse_part(scene: bpy.types.Scene, path: str | os.PathLike | None = None) -> dict:
     """The diffuse light the camera sees, ``(DiffDir + DiffInd) × DiffCol``, without the
     specular layers' highlights: what Goral bakes and renders for glossy materials.
 
@@ -385,10 +385,15 @@ def diffuse_part(scene: bpy.types.Scene) -> dict:
     not), so the scene is rendered twice with the same seed: as it is, and with every
     Principled BSDF's base colour black for camera rays alone (Light Path → Is Camera Ray
     into a Mix), which removes exactly the diffuse part at the first hit and keeps the rest
-    of every path. Returns ``render_passes``' dict with "radiance" the difference and
-    "combined" the first render. The materials are restored after.
+    of every path. Returns ``render_passes``' dict with "radiance" the difference,
+    "combined" the first render and "seconds" its wall time (what a render with diffuse
+    passes costs). ``path`` keeps the first render's EXR. The materials are restored after.
     """
-    full = render_passes(scene)
+    import time
+
+    clock = time.perf_counter()
+    full = render_passes(scene, path)
+    seconds = time.perf_counter() - clock
     links = []
     for material in bpy.data.materials:
         tree = material.node_tree
@@ -416,4 +421,5 @@ def diffuse_part(scene: bpy.types.Scene) -> dict:
             tree.nodes.remove(mix)
             if source is not None:
                 tree.links.new(source, node.inputs["Base Color"])
-    return {**full, "combined": full["radiance"], "radiance": full["radiance"] - dark["radiance"]}
+    return {**full, "combined": full["radiance"], "radiance": full["radiance"] - dark["radiance"],
+            "seconds": seconds}
