@@ -37,7 +37,7 @@ QUALITY = {
     "medium": {"patch_fraction": 1 / 24, "samples": 2, "rays": 256, "gather": 256, "refine": 1,
                "tolerance": 1e-4, "aa": 2},
     "high": {"patch_fraction": 1 / 48, "samples": 3, "rays": 1024, "gather": 1024, "refine": 2,
-             "tolerance": 1e-6, "aa": 4},
+             "tolerance": 1e-6, "aa": 4, "pixel_emitters": True},
 }
 
 
@@ -188,7 +188,8 @@ def _settings(options: BakeOptions, scene, unit_scale: float):
                                       solver=options.solver, tolerance=preset["tolerance"],
                                       gather_rays=gather_rays, memory_budget=options.memory_budget,
                                       refine_passes=preset["refine"] if options.refine is None else options.refine,
-                                      element_budget=options.element_budget)
+                                      element_budget=options.element_budget,
+                                      pixel_emitters=preset.get("pixel_emitters", False))
     return settings, options.aa or preset["aa"]
 
 

@@ -100,6 +100,7 @@ def _read_shader(node) -> Surface | None:
         emission = _scaled(_plain_colour(node.inputs["Emission Color"]),
                            _plain_value(node.inputs["Emission Strength"]))
         layer, approximate, transmissive = _principled_layer(node, rho)
+        layer = None if layer.plain else layer               # Lambert: nothing laid over the base
         return Surface(rho, emission, texture, uv_map, not_diffuse=transmissive,
                        approximate=approximate or sampling is None, layer=layer, painted=painted,
                        sampling=sampling or ("Linear", "REPEAT"))

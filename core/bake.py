@@ -106,6 +106,9 @@ class BakeSettings:
         averaged at the nodes instead
     memory_budget : bytes a bake may take (None: half the free memory); a bigger bake
         is refused before it starts
+    pixel_emitters : whether the render lights camera samples by area lights and emissive
+        faces too where their light varies across a patch (lamps always): sharper soft
+        shadows, ~10× the render's time (bench/cycles_compare.py)
     refine_passes : rounds of adaptive refinement: patches whose light varies across them
         by more than ``refine_threshold`` (relative) split 2×2, down to patch_size / 8,
         while the elements stay within ``element_budget`` (None: 4× the initial patches)
@@ -121,6 +124,7 @@ class BakeSettings:
     gather_rays: int = 0
     memory_budget: int | None = None
     refine_passes: int = 0
+    pixel_emitters: bool = False
     refine_threshold: float = 0.5
     element_budget: int | None = None
 
@@ -195,18 +199,23 @@ class Bake:
         falloff crosses a patch, or None without lights or a final gather
         (``render.PixelDirect``).
 
-        Lamps by one shadow ray per sample (their shadows are hard); area lights and
-        emissive faces integrated exactly (the contour integral) with PIXEL_SHADOW_RAYS
-        shadow rays per sample, which the samples of a pixel average.
+        Lamps by one shadow ray per sample (their shadows are hard); with
+        ``settings.pixel_emitters``, area lights and emissive faces too, integrated exactly
+        (the contour integral) with PIXEL_SHADOW_RAYS shadow rays per sample, which the
+        samples of a pixel average.
         """
         from .render import PixelDirect
 
         scene = self.checked.scene
-        faces = lighting.face_emitters(self.checked)
+        faces = lighting.face_emitters(self.checked) if self.settings.pixel_emitters else None
         faces = faces if faces is not None else AreaEmitters.none()
-        if self.gather is None or not (len(scene.lamps) or len(scene.area_emitters) or len(faces)):
+        area = scene.area_emitters if self.settings.pixel_emitters else AreaEmitters.none()
+        if self.gather is None or not (len(scene.lamps) or len(area) or len(faces)):
             return None
-        lights = lighting.DirectLights(scene.lamps, scene.area_emitters, faces, np.zeros(3), PIXEL_SHADOW_RAYS)
+        lights = lighting.DirectLights(scene.lamps, area, faces, np.zeros(3), PIXEL_SHADOW_RAYS)
+        if not self.settings.pixel_emitters:      # the nodes' direct light of these lights alone
+            at_nodes = gather.direct(self.geometry, lights, self.gather, self.settings.form_factors.seed)
+            return PixelDirect.where_sharp(self.patches, lights, at_nodes, self.gather.frames.normals)
         # The nodes' own direct light (the same lights) is what the samples replace.
         return PixelDirect.where_sharp(self.patches, lights, self.node_direct, self.gather.frames.normals)
 

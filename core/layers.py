@@ -50,6 +50,12 @@ class Layer:
     coat_roughness: float = 0.03
     coat_eta: float = 1.5
 
+    @property
+    def plain(self) -> bool:
+        """Whether it lays nothing over the base (a Lambert surface)."""
+        return (self.diffuse == 1.0 and self.eta == 1.0 and self.coat == 0.0
+                and not any(self.metal))
+
     def shown(self, mu) -> np.ndarray:
         """Factor on the base colour of the diffuse light leaving towards μ, (k,)."""
         mu = np.asarray(mu, float)

@@ -113,7 +113,8 @@ def shade_hits(geometry: PatchGeometry, node_irradiance: np.ndarray, directions:
         if len(exact):
             lighting[exact] += _direct_here(geometry, direct, origins[exact], directions[exact],
                                             hits.distance[exact], surface[exact], nodes[exact], weights[exact], rng)
-    mu = np.abs(np.einsum("kd,kd->k", directions, patches.normals[surface]))   # layers reflect more at grazing
+    mu = (np.abs(np.einsum("kd,kd->k", directions, patches.normals[surface]))   # layers reflect more at grazing
+          if patches.layers else None)
     shaded = patches.albedo(surface, own_slots, weights, mu) * lighting + patches.emission[surface]
     colour = np.where(hit[:, None], np.where((seen >= 0)[:, None], shaded, 0.0), sky[None, :])
     return colour

@@ -537,6 +537,16 @@ def furnished_room() -> bpy.types.Scene:
     return scene
 
 
+def standard_view(scene: bpy.types.Scene, eye, target, lens_mm: float) -> bpy.types.Scene:
+    """A 640 × 480 camera at eye looking at target, the Standard view transform and a
+    128-sample reference render set up; returns the scene."""
+    camera_object(scene, "Camera", Camera(matrix_world=look_at(eye, target), lens_mm=lens_mm,
+                                          resolution_x=640, resolution_y=480))
+    scene.view_settings.view_transform = "Standard"
+    reference_render(scene, samples_per_pixel=128, bounces=32)
+    return scene
+
+
 def everyday_room() -> bpy.types.Scene:
     """A room made the way artists make one: Blender's default Principled BSDF on every
     surface, a light panel hanging 1 mm under the ceiling, a fine checker floor, shelves
@@ -574,11 +584,7 @@ def everyday_room() -> bpy.types.Scene:
     boxes = [((0.6, 0.5, 0.45), (0.8, 0.2, 0.225)), ((0.3, 0.3, 0.3), (0.55, -0.5, 0.15))]
     mesh_object(scene, "Boxes", boxes_mesh("Boxes", boxes, blue))
     set_world(scene, (0.0, 0.0, 0.0), 0.0)
-    camera_object(scene, "Camera", Camera(matrix_world=look_at((0.0, -1.45, 1.2), (0.0, 1.0, 1.4)),
-                                          lens_mm=16.0, resolution_x=640, resolution_y=480))
-    scene.view_settings.view_transform = "Standard"
-    reference_render(scene, samples_per_pixel=128, bounces=32)
-    return scene
+    return standard_view(scene, (0.0, -1.45, 1.2), (0.0, 1.0, 1.4), lens_mm=16.0)
 
 
 def painted_lowpoly() -> bpy.types.Scene:
@@ -628,11 +634,7 @@ def painted_lowpoly() -> bpy.types.Scene:
     sit_on_floor(obj)
     light_object(scene, "Sun", "SUN", 3.0, look_at((2.0, -1.5, 3.0), (0.0, 0.0, 0.0)), angle=0.0)
     set_world(scene, (0.6, 0.75, 1.0), 0.5)
-    camera_object(scene, "Camera", Camera(matrix_world=look_at((0.0, -2.6, 1.6), (0.0, 0.0, 0.25)),
-                                          lens_mm=35.0, resolution_x=640, resolution_y=480))
-    scene.view_settings.view_transform = "Standard"
-    reference_render(scene, samples_per_pixel=128, bounces=32)
-    return scene
+    return standard_view(scene, (0.0, -2.6, 1.6), (0.0, 0.0, 0.25), lens_mm=35.0)
 
 
 SCENES = {"cornell_box": cornell_box, "furnace_box": furnace_box, "still_life": still_life,

@@ -418,17 +418,24 @@ def test_the_default_principled_layer_reflects_what_cycles_shows(tmp_path):
 # if it were diffuse, so some of the walls' glancing reflections, which Cycles sends
 # on downwards, reach the ceiling.
 
-def test_an_everyday_room_matches_the_diffuse_part_of_cycles(tmp_path, cache):
-    source = tmp_path / "everyday_room.blend"
-    shutil.copy(blends.SAMPLES / "everyday_room.blend", source)
-    report, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
+def against_diffuse_part(tmp_path, sample: str, samples: int, cache):
+    """A sample scene baked at medium and rendered 96×72, and Cycles' diffuse part of it:
+    (Goral's image, Cycles' passes, table rows of per-object means)."""
+    source = tmp_path / sample
+    shutil.copy(blends.SAMPLES / sample, source)
+    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
     bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
-    scene = cr.configure_reference(bpy.context.scene, samples=512, resolution=(96, 72), glossy_bounces=64)
+    scene = cr.configure_reference(bpy.context.scene, samples=samples, resolution=(96, 72), glossy_bounces=64)
     passes = cr.diffuse_part(scene)
+    cycles = cr.per_object_mean(passes["radiance"], passes["object_index"], passes["names"])
+    ours = cr.per_object_mean(goral, passes["object_index"], passes["names"])
+    return goral, passes, [(name, cycles[name], ours[name], None) for name in cycles]
+
+
+def test_an_everyday_room_matches_the_diffuse_part_of_cycles(tmp_path, cache):
+    goral, passes, rows = against_diffuse_part(tmp_path, "everyday_room.blend", 512, cache)
     index, names = passes["object_index"], passes["names"]
-    cycles = cr.per_object_mean(passes["radiance"], index, names)
-    ours = cr.per_object_mean(goral, index, names)
-    rows = [(name, cycles[name], ours[name], None) for name in cycles if name != "Light Panel"]
+    rows = [row for row in rows if row[0] != "Light Panel"]
     print(f"\neveryday room\n{table(rows)}")
     for name, theirs, mine, _ in rows:
         limit = 0.05 if name == "Ceiling" else 0.03
@@ -443,20 +450,12 @@ def test_an_everyday_room_matches_the_diffuse_part_of_cycles(tmp_path, cache):
 # bpy 5.0.1 at medium: objects −0.4 … −0.1 % against Cycles' diffuse part.
 
 def test_a_vertex_painted_scene_matches_the_diffuse_part_of_cycles(tmp_path, cache):
-    source = tmp_path / "painted_lowpoly.blend"
-    shutil.copy(blends.SAMPLES / "painted_lowpoly.blend", source)
-    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
-    bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
-    scene = cr.configure_reference(bpy.context.scene, samples=256, resolution=(96, 72), glossy_bounces=64)
-    passes = cr.diffuse_part(scene)
+    goral, passes, rows = against_diffuse_part(tmp_path, "painted_lowpoly.blend", 256, cache)
     index, names = passes["object_index"], passes["names"]
-    cycles = cr.per_object_mean(passes["radiance"], index, names)
-    ours = cr.per_object_mean(goral, index, names)
-    rows = [(name, cycles[name], ours[name], None) for name in cycles]
     print(f"\npainted low-poly\n{table(rows)}")
-    assert set(cycles) == {"Ground", "Rock", "Tree"}
-    for name in cycles:
-        assert relative_error(ours[name], cycles[name]).max() < 0.03, f"{name}\n{table(rows)}"
+    assert {row[0] for row in rows} == {"Ground", "Rock", "Tree"}
+    for name, theirs, mine, _ in rows:
+        assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
     # the ground's blend from grass to sand, half by half of its pixels
     ground = cr.interior_mask(index, {n: k for k, n in names.items()}["Ground"], erode=1)
     columns = np.flatnonzero(ground.any(axis=0))
