@@ -405,9 +405,8 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
 
     clock = time.perf_counter()
     before = geometry.tracer.all_rays
-    backs = lighting.face_emitters(checked, culled_backs_only=True)   # what no patch of F emits
     patch_lights = lighting.DirectLights(scene.lamps, scene.area_emitters,
-                                         exact_faces if faces_direct else backs or AreaEmitters.none(), scene.sky)
+                                         exact_faces if faces_direct else AreaEmitters.none(), scene.sky)
     lights_key = patch_lights.fingerprint()
     # Direct light depends on geometry and lights alone: a re-solve after a colour change
     # keeps it; one after a lamp change casts its shadow rays again.

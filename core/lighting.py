@@ -188,16 +188,9 @@ def _points_on_polygon(polygon: np.ndarray, uv: np.ndarray) -> np.ndarray:
 EXACT_EMITTER_TRIANGLES = 64
 
 
-def face_emitters(checked: CheckedScene, culled_backs_only: bool = False) -> AreaEmitters | None:
-    """The scene's emissive faces as one-sided triangle emitters, both sides of every face,
-    or None when there are too many to integrate.
-
-    Cycles' emission is two-sided whatever the material's Backface Culling (a viewport
-    setting it does not read): a lamp modelled as a one-sided face a millimetre under a
-    ceiling still lights the ceiling above it. Backface Culling makes the back of a face
-    no surface for Goral (nothing there reflects), but its light leaves both ways.
-    ``culled_backs_only``: just the backs of such faces, the light that no patch carries
-    (for the dense method, whose form factors carry the rest)."""
+def face_emitters(checked: CheckedScene) -> AreaEmitters | None:
+    """The scene's emissive faces as one-sided triangle emitters (both sides of a two-sided
+    face, as Cycles' emission is two-sided), or None when there are too many to integrate."""
     scene = checked.scene
     emissive = checked.usable & (scene.emission.max(axis=1) > 0)
     if not emissive.any():
@@ -205,11 +198,9 @@ def face_emitters(checked: CheckedScene, culled_backs_only: bool = False) -> Are
     normals = np.where(emissive[:, None], checked.normals, 0.0)
     corners, face = triangulate(scene.vertices, scene.face_starts, scene.corner_vertices, normals)
     triangles = scene.vertices[scene.corner_vertices[corners]]
-    back = ~scene.two_sided[face]
-    if culled_backs_only:
-        triangles, face = triangles[back][:, ::-1], face[back]
-    else:
-        triangles, face = np.concatenate([triangles, triangles[:, ::-1]]), np.concatenate([face, face])
+    back = scene.two_sided[face]
+    triangles = np.concatenate([triangles, triangles[back][:, ::-1]])
+    face = np.concatenate([face, face[back]])
     if len(triangles) > EXACT_EMITTER_TRIANGLES:
         return None
     return AreaEmitters(triangles, scene.emission[face], np.full(len(face), np.pi))

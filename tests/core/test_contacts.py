@@ -91,21 +91,18 @@ def floor_and_ceiling(scene):
             np.average(shown, axis=0, weights=p.areas[ceiling]))
 
 
-def test_a_panel_a_millimetre_under_the_ceiling_gives_the_room_its_front_light_only():
-    """Through a 1 mm gap the light of the panel's back (Cycles' emission is two-sided)
-    stays between panel and ceiling but for what leaks out at the rim, ~gap / side of it
-    (Cycles: the image mean within 3 %). Against a gap ten times thinner, the room gets
-    the same light; so does the floor whether the panel's back reflects or not."""
-    floor, ceiling = floor_and_ceiling(panel_under_ceiling(gap=0.001))
-    thin_floor, thin_ceiling = floor_and_ceiling(panel_under_ceiling(gap=0.0001))
-    culled_floor, _ = floor_and_ceiling(panel_under_ceiling(gap=0.001, two_sided=False))
-    assert floor == pytest.approx(thin_floor, rel=0.02)
-    assert ceiling == pytest.approx(thin_ceiling, rel=0.03)
-    assert floor == pytest.approx(culled_floor, rel=0.02)
+def test_a_two_sided_panel_a_millimetre_under_the_ceiling_gives_the_room_its_front_light_only():
+    """Through a 1 mm gap, the light of the panel's back stays between panel and ceiling
+    but for what leaks out at the rim (~gap / side of it; Cycles: the image mean within
+    3 %): the room sees about what a one-sided panel would give."""
+    two_floor, two_ceiling = floor_and_ceiling(panel_under_ceiling(two_sided=True))
+    one_floor, one_ceiling = floor_and_ceiling(panel_under_ceiling(two_sided=False))
+    assert two_floor == pytest.approx(one_floor, rel=0.02)
+    assert two_ceiling == pytest.approx(one_ceiling, rel=0.03)
 
 
 def test_without_the_cut_the_gap_would_leak(monkeypatch):
-    cut, _ = floor_and_ceiling(panel_under_ceiling())
     monkeypatch.setattr(contacts, "GAP_SHARE", 0.0)
-    leaking, _ = floor_and_ceiling(panel_under_ceiling())
-    assert leaking[0] > 1.1 * cut[0]
+    two_floor, _ = floor_and_ceiling(panel_under_ceiling(two_sided=True))
+    one_floor, _ = floor_and_ceiling(panel_under_ceiling(two_sided=False))
+    assert two_floor[0] > 1.1 * one_floor[0]
