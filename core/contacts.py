@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .polygons import _convex_faces, triangulate
+from .polygons import convex_faces, triangulate
 from .scene import CheckedScene
 
 # Faces count as resting on (or hanging just off) each other when their planes are
@@ -134,7 +134,7 @@ def _consider(found, receiver, cover, scene, normals, gap, tiny):
         return
     if abs(distance) <= tiny and facing > 0:
         return          # the same plane, the same way: a neighbouring face, not a contact
-    if len(outline) > 3 and not _convex_faces(outline, np.array([0, len(outline)]), np.arange(len(outline)),
+    if len(outline) > 3 and not convex_faces(outline, np.array([0, len(outline)]), np.arange(len(outline)),
                                               normals[cover][None])[0]:
         triangles, _ = triangulate(outline, np.array([0, len(outline)]), np.arange(len(outline)),
                                    normals[cover][None])

@@ -76,7 +76,7 @@ class Patches:
 
     def sampling(self, index: int) -> tuple:
         """(interpolation, extension) of texture ``index``."""
-        return self.texture_sampling[index] if index < len(self.texture_sampling) else ("Linear", "REPEAT")
+        return textures.sampling_of(self.texture_sampling, index)
 
     def __len__(self) -> int:
         return len(self.areas)
@@ -269,7 +269,8 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     texture = np.full(len(face), -1, np.int64) if scene.face_texture is None else scene.face_texture[face]
     base = scene.rho[face]
     for index, image in enumerate(scene.textures):
-        base = _texture_means(base, texture == index, image, uv, is_triangle, _sampling(scene, index))
+        base = _texture_means(base, texture == index, image, uv, is_triangle,
+                              textures.sampling_of(scene.texture_sampling, index))
     painted = np.zeros(len(face), bool) if scene.face_painted is None else scene.face_painted[face]
     base[painted] = np.where(is_triangle[painted, None], colours[painted, :3].mean(axis=1),
                              colours[painted].mean(axis=1))       # the mean of a bilinear map
@@ -279,10 +280,6 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
                    _transported(base, layer, scene.layers), scene.emission[face], nodes, node_positions,
                    corner_nodes, uv, texture, tuple(scene.textures), covered, base, layer, tuple(scene.layers),
                    painted, colours, tuple(scene.texture_sampling))
-
-
-def _sampling(scene: Scene, index: int) -> tuple:
-    return scene.texture_sampling[index] if index < len(scene.texture_sampling) else ("Linear", "REPEAT")
 
 
 def _transported(base: np.ndarray, layer: np.ndarray, layers: tuple) -> np.ndarray:
@@ -307,7 +304,8 @@ def recoloured(patches: Patches, checked: CheckedScene) -> Patches:
     texture = np.full(len(patches), -1, np.int64) if scene.face_texture is None else scene.face_texture[patches.face]
     base = scene.rho[patches.face]
     for index, image in enumerate(scene.textures):
-        base = _texture_means(base, texture == index, image, patches.uv, patches.is_triangle, _sampling(scene, index))
+        base = _texture_means(base, texture == index, image, patches.uv, patches.is_triangle,
+                              textures.sampling_of(scene.texture_sampling, index))
     base[patches.painted] = patches.base[patches.painted]        # painted colours count as geometry
     layer = np.full(len(patches), -1, np.int64) if scene.face_layer is None else scene.face_layer[patches.face]
     return replace(patches, rho=_transported(base, layer, scene.layers), emission=scene.emission[patches.face],

@@ -54,7 +54,7 @@ def triangulate(vertices: np.ndarray, starts: np.ndarray, corners: np.ndarray,
         The polygon each triangle comes from.
     """
     sizes = np.diff(starts)
-    convex = _convex_faces(vertices, starts, corners, normals)
+    convex = convex_faces(vertices, starts, corners, normals)
     triangles, faces = [], []
     for size in np.unique(sizes[convex]):
         chosen = np.flatnonzero(convex & (sizes == size))
@@ -74,7 +74,7 @@ def triangulate(vertices: np.ndarray, starts: np.ndarray, corners: np.ndarray,
     return np.concatenate(triangles).astype(np.int64), np.concatenate(faces).astype(np.int64)
 
 
-def _convex_faces(vertices, starts, corners, normals) -> np.ndarray:
+def convex_faces(vertices, starts, corners, normals) -> np.ndarray:
     """True where every corner of a polygon turns the same way as its normal."""
     face_of_corner = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
     index = np.arange(len(corners))

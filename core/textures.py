@@ -11,6 +11,12 @@ INTERPOLATIONS = ("Linear", "Closest", "Cubic", "Smart")
 EXTENSIONS = ("REPEAT", "EXTEND", "CLIP", "MIRROR")
 
 
+def sampling_of(sampling: tuple, index: int) -> tuple:
+    """(interpolation, extension) of texture ``index`` in a scene's ``texture_sampling``,
+    Blender's defaults for textures it does not list."""
+    return sampling[index] if index < len(sampling) else ("Linear", "REPEAT")
+
+
 def lookup(texture: np.ndarray, uv: np.ndarray, sampling: tuple = ("Linear", "REPEAT")) -> np.ndarray:
     """Look-up of a texture at UV coordinates, in linear Rec.709, as the Image Texture node
     with ``sampling`` = (interpolation, extension) makes it.
