@@ -192,7 +192,7 @@ class Bake:
         """The diffuse radiance each patch shows along its normal, (n, 3): B/π for Lambert,
         less what layers reflect (which the system carries on, but Cycles' diffuse passes
         do not show)."""
-        return self.patches.shown() * self.irradiance / np.pi + self.patches.emission
+        return _shown_radiance(self.patches, self.irradiance)
 
     def pixel_direct(self):
         """What a render needs to light samples directly where a shadow edge or a light's
@@ -449,13 +449,18 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
                          + shading.node_values(patches, patches.emission))
     else:
         # B/π, but with what layers reflect left out of what is shown (the same for Lambert).
-        node_radiance = shading.node_values(patches, patches.shown() * irradiance / np.pi + patches.emission)
+        node_radiance = shading.node_values(patches, _shown_radiance(patches, irradiance))
         node_irradiance = shading.node_values(patches, irradiance / np.pi)
     seconds["gather"] = time.perf_counter() - clock
     return Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
                 node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
                 shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings,
                 plan.method, found, key, settings, lights_key, node_direct, gather_status)
+
+
+def _shown_radiance(patches: Patches, irradiance: np.ndarray) -> np.ndarray:
+    """Radiance each patch shows along its normal under irradiance H, (p, 3)."""
+    return patches.shown() * irradiance / np.pi + patches.emission
 
 
 def _direct_reflectance(patches: Patches, lights) -> np.ndarray:

@@ -254,8 +254,8 @@ def incidence(lights: DirectLights, points: np.ndarray, normals: np.ndarray) -> 
     sky is the last column with cosine NaN (light from everywhere). For layers, whose
     reflection grows towards grazing light (core/layers.py); no ray is cast."""
     weights, cosines = [], []
-    for index in range(len(lights.lamps)):
-        lamps = lights.lamps
+    lamps = lights.lamps
+    for index in range(len(lamps)):
         if lamps.kind[index] == "sun":
             cosine = np.broadcast_to(normals @ -lamps.direction[index], (len(points),))
             value = np.maximum(cosine, 0.0)

@@ -159,18 +159,19 @@ class Patches:
         chosen = np.flatnonzero(self.painted[patch])
         if len(chosen):
             result[chosen] = np.einsum("kc,kcd->kd", weights[chosen], self.colours[patch[chosen, None], slots[chosen]])
-        mu = np.ones(len(patch)) if mu is None else mu
-        for index, layer in enumerate(self.layers):
-            chosen = np.flatnonzero(self.layer[patch] == index)
-            result[chosen] *= layer.shown(mu[chosen])[:, None]
-        return result
+        return result * self._shown_share(patch, np.ones(len(patch)) if mu is None else mu)[:, None]
 
     def shown(self) -> np.ndarray:
         """Each patch's diffuse albedo seen along its normal, (p, 3): what a baked corner shows."""
-        result = self.base.copy()
+        return self.base * self._shown_share(np.arange(len(self)), np.ones(len(self)))[:, None]
+
+    def _shown_share(self, patch: np.ndarray, mu: np.ndarray) -> np.ndarray:
+        """The share of the base colour the patches' layers let show at cosines mu, (k,)."""
+        share = np.ones(len(patch))
         for index, layer in enumerate(self.layers):
-            result[self.layer == index] *= layer.shown(1.0)
-        return result
+            chosen = np.flatnonzero(self.layer[patch] == index)
+            share[chosen] = layer.shown(mu[chosen])
+        return share
 
 
     def stratum_points(self, rows: np.ndarray, per_axis: int) -> np.ndarray:
@@ -266,20 +267,14 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     normals = area_vectors / np.where(areas > 0, areas, 1)[:, None]
     centres = np.where(is_triangle[:, None], corners[:, :3].mean(axis=1), corners.mean(axis=1))
     nodes, node_positions, corner_nodes = _weld_nodes(scene, corners, face, side, covered)
-    texture = np.full(len(face), -1, np.int64) if scene.face_texture is None else scene.face_texture[face]
-    base = scene.rho[face]
-    for index, image in enumerate(scene.textures):
-        base = _texture_means(base, texture == index, image, uv, is_triangle,
-                              textures.sampling_of(scene.texture_sampling, index))
     painted = np.zeros(len(face), bool) if scene.face_painted is None else scene.face_painted[face]
-    base[painted] = np.where(is_triangle[painted, None], colours[painted, :3].mean(axis=1),
-                             colours[painted].mean(axis=1))       # the mean of a bilinear map
     colours = np.where(painted[:, None, None], colours, 0.0)
-    layer = np.full(len(face), -1, np.int64) if scene.face_layer is None else scene.face_layer[face]
-    return Patches(corners, is_triangle, centres, normals, areas, face, side, twin,
-                   _transported(base, layer, scene.layers), scene.emission[face], nodes, node_positions,
-                   corner_nodes, uv, texture, tuple(scene.textures), covered, base, layer, tuple(scene.layers),
-                   painted, colours, tuple(scene.texture_sampling))
+    painted_base = np.where(is_triangle[:, None], colours[:, :3].mean(axis=1),   # a bilinear map's mean
+                            colours.mean(axis=1))                             # is its corners' mean
+    return Patches(corners=corners, is_triangle=is_triangle, centres=centres, normals=normals, areas=areas,
+                   face=face, side=side, twin=twin, nodes=nodes, node_positions=node_positions,
+                   corner_nodes=corner_nodes, uv=uv, covered=covered, painted=painted, colours=colours,
+                   **_materials(scene, face, uv, is_triangle, painted, painted_base))
 
 
 def _transported(base: np.ndarray, layer: np.ndarray, layers: tuple) -> np.ndarray:
@@ -299,18 +294,25 @@ def same_geometry(one: Scene, other: Scene) -> bool:
 
 
 def recoloured(patches: Patches, checked: CheckedScene) -> Patches:
-    """The same patches with the materials of ``checked``, a scene of the same geometry."""
-    scene = checked.scene
-    texture = np.full(len(patches), -1, np.int64) if scene.face_texture is None else scene.face_texture[patches.face]
-    base = scene.rho[patches.face]
+    """The same patches with the materials of ``checked``, a scene of the same geometry
+    (painted colours count as geometry: they stay)."""
+    return replace(patches, **_materials(checked.scene, patches.face, patches.uv, patches.is_triangle,
+                                         patches.painted, patches.base))
+
+
+def _materials(scene: Scene, face, uv, is_triangle, painted, painted_base) -> dict:
+    """The material fields of patches of ``face``: base colours (textures' means, and
+    ``painted_base`` where painted), the reflectance they send on, emission, layers."""
+    texture = np.full(len(face), -1, np.int64) if scene.face_texture is None else scene.face_texture[face]
+    base = scene.rho[face]
     for index, image in enumerate(scene.textures):
-        base = _texture_means(base, texture == index, image, patches.uv, patches.is_triangle,
+        base = _texture_means(base, texture == index, image, uv, is_triangle,
                               textures.sampling_of(scene.texture_sampling, index))
-    base[patches.painted] = patches.base[patches.painted]        # painted colours count as geometry
-    layer = np.full(len(patches), -1, np.int64) if scene.face_layer is None else scene.face_layer[patches.face]
-    return replace(patches, rho=_transported(base, layer, scene.layers), emission=scene.emission[patches.face],
-                   texture=texture, textures=tuple(scene.textures), base=base, layer=layer,
-                   layers=tuple(scene.layers), texture_sampling=tuple(scene.texture_sampling))
+    base = np.where(painted[:, None], painted_base, base)
+    layer = np.full(len(face), -1, np.int64) if scene.face_layer is None else scene.face_layer[face]
+    return dict(rho=_transported(base, layer, scene.layers), base=base, emission=scene.emission[face],
+                texture=texture, textures=tuple(scene.textures), layer=layer, layers=tuple(scene.layers),
+                texture_sampling=tuple(scene.texture_sampling))
 
 
 def _texture_means(rho, chosen, image, uv, is_triangle, sampling, per_axis: int = 4) -> np.ndarray:
