@@ -10,6 +10,7 @@ import numpy as np
 from ..core import images
 from ..core.errors import SceneError
 from ..core.scene import Scene
+from . import cycles_colours
 from .lights import export_lights, export_sky, hidden_from_render
 from .materials import MaterialReader, image_pixels
 
@@ -57,12 +58,34 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
     """Everything a bake needs from Blender, with every corner mapped back to its loop."""
     warnings: list[str] = []
     reader = MaterialReader()
-    parts, objects = [], []
     texture_index: dict[str, int] = {}
     textures: list[np.ndarray] = []
     layer_index: dict = {}
     sampling: list[tuple] = []
     config = images.find_config()
+    pending: list[tuple[dict, cycles_colours.Pending]] = []
+    try:
+        parts, objects = _export_objects(depsgraph, reader, textures, texture_index, layer_index, sampling,
+                                         config, pending)
+        if not parts:
+            raise SceneError(f"scene {scene.name!r} has no mesh enabled for render: add one, or enable "
+                             "rendering of the hidden ones")
+        warnings += reader.warnings()
+        lamps, emitters = export_lights(depsgraph, warnings)
+        sky = export_sky(scene, warnings)
+        _apply_cycles_colours(pending, textures, sampling, warnings)
+    finally:
+        cycles_colours.discard([item for _, item in pending])
+    for part in parts:
+        part.pop("samplings")
+    return Export(_join(parts, lamps, emitters, sky, textures, tuple(layer_index), tuple(sampling)), objects,
+                  warnings)
+
+
+def _export_objects(depsgraph, reader, textures, texture_index, layer_index, sampling, config, pending):
+    """The arrays of every object (and instance) rendered, with their report records;
+    appends to ``pending`` the objects whose colours Cycles is to evaluate."""
+    parts, objects = [], []
     face_offset = corner_offset = surface_offset = 0
     for instance in depsgraph.object_instances:
         obj = instance.object
@@ -79,6 +102,9 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
             obj.to_mesh_clear()
         if part is None:
             continue
+        surfaces = part.pop("surfaces")
+        if any(s.cycles_colour is not None or s.cycles_emission for s in surfaces):
+            pending.append((part, _pending(obj, instance, part, surfaces, depsgraph)))
         for image in part.pop("images"):
             if image.name not in texture_index:
                 texture_index[image.name] = len(textures)
@@ -103,16 +129,44 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
         surface_offset = int(part["surface"].max(initial=-1)) + 1
         face_offset, corner_offset = face_offset + f, corner_offset + c
         parts.append(part)
-    if not parts:
-        raise SceneError(f"scene {scene.name!r} has no mesh enabled for render: add one, or enable "
-                         "rendering of the hidden ones")
-    warnings += reader.warnings()
-    lamps, emitters = export_lights(depsgraph, warnings)
-    sky = export_sky(scene, warnings)
-    for part in parts:
-        part.pop("samplings")
-    return Export(_join(parts, lamps, emitters, sky, textures, tuple(layer_index), tuple(sampling)), objects,
-                  warnings)
+    return parts, objects
+
+
+def _pending(obj, instance, part: dict, surfaces: list, depsgraph) -> cycles_colours.Pending:
+    """What Cycles needs to evaluate an object's node-driven colours: a copy of its
+    evaluated mesh (the same loops as the export), where it stands, its materials."""
+    mesh = bpy.data.meshes.new_from_object(obj, preserve_all_data_layers=True, depsgraph=depsgraph)
+    return cycles_colours.Pending(
+        mesh=mesh, matrix=np.array(instance.matrix_world, float),
+        materials=[slot.material.original if slot.material else None for slot in obj.material_slots],
+        colour={slot: s.cycles_colour for slot, s in enumerate(surfaces) if s.cycles_colour is not None},
+        emission={slot for slot, s in enumerate(surfaces) if s.cycles_emission},
+        points=part["vertices"][part["corner_vertices"]], face_starts=part["face_starts"],
+        loop_of_corner=part["loop_of_corner"], face_slot=part["material_index"])
+
+
+def _apply_cycles_colours(pending, textures: list, sampling: list, warnings: list[str]) -> None:
+    """Bakes the pending colours with Cycles and puts them in their objects' arrays: the
+    light map as the albedo texture of the faces it covers, the emission per face."""
+    if not pending:
+        return
+    try:
+        baked = cycles_colours.evaluate([item for _, item in pending])
+    except RuntimeError as error:
+        names = sorted({m.name for _, item in pending for m in item.materials if m is not None})
+        warnings.append(f"Cycles could not evaluate the node set-ups of {', '.join(names)} ({error}); "
+                        "baked with their viewport colours instead")
+        return
+    for (part, item), result in zip(pending, baked):
+        colour_faces = np.isin(item.face_slot, sorted(item.colour))
+        if result.albedo is not None and colour_faces.any():
+            part["face_texture"][colour_faces] = len(textures)
+            textures.append(np.clip(result.albedo, 0.0, 1.0).astype(np.float32))
+            sampling.append(cycles_colours.SAMPLING)
+            corners = np.repeat(colour_faces, np.diff(item.face_starts))
+            part["uv"][corners] = result.uv[corners]
+        emitting = np.isin(item.face_slot, sorted(item.emission))
+        part["emission"][emitting] = result.emission[emitting]
 
 
 def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict | None:
@@ -160,7 +214,7 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
         "samplings": {s.texture.name: s.sampling for s in surfaces if s.texture is not None},
         "loop_of_corner": loop_of_corner, "local_positions": local,
         "corner_vertex_local": loop_vertex[loop_of_corner], "polygon_count": p,
-        "material_index": material_index,
+        "material_index": material_index, "surfaces": surfaces,
     }
 
 

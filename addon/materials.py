@@ -28,6 +28,11 @@ class Surface:
     layer: Layer | None = None  # specular layer, metal and coat over the base (core/layers.py)
     painted: str | None = None  # the base colour is this Color Attribute ("": the render one)
     sampling: tuple = ("Linear", "REPEAT")  # the Image Texture node's interpolation, extension
+    # Colours Cycles evaluates (addon/cycles_colours.py): ("base", BSDF node, colour input)
+    # for a node-driven base colour, ("shader", "", "") for a set-up Goral does not read;
+    # and whether the emission is node-driven.
+    cycles_colour: tuple | None = None
+    cycles_emission: bool = False
 
 
 @dataclass
@@ -36,6 +41,7 @@ class MaterialReader:
 
     cache: dict = field(default_factory=dict)
     fallbacks: set = field(default_factory=set)
+    lambert: set = field(default_factory=set)
     not_diffuse: set = field(default_factory=set)
     approximate: set = field(default_factory=set)
     missing_images: set = field(default_factory=set)
@@ -48,6 +54,8 @@ class MaterialReader:
             surface.two_sided = not material.use_backface_culling
             if surface.fallback:
                 self.fallbacks.add(material.name)
+            if surface.cycles_colour is not None and surface.cycles_colour[0] == "shader":
+                self.lambert.add(material.name)
             if surface.not_diffuse:
                 self.not_diffuse.add(material.name)
             if surface.approximate:
@@ -65,12 +73,14 @@ class MaterialReader:
                          f"carries reflected light only): {', '.join(sorted(self.not_diffuse))}")
         if self.approximate:
             found.append("materials read approximately (a Metallic, Roughness, IOR, Specular, Transmission "
-                         "or Coat input driven by nodes, baked with the input's own value; or an image "
-                         "texture projected other than Flat or mapped by nodes, read through the UV map): "
+                         "or Coat input driven by nodes, baked with the input's own value): "
                          f"{', '.join(sorted(self.approximate))}")
+        if self.lambert:
+            found.append("materials with shader set-ups Goral does not read, baked as diffuse surfaces of "
+                         f"the Diffuse Color Cycles gives them: {', '.join(sorted(self.lambert))}")
         if self.fallbacks:
-            found.append("materials with node set-ups Goral does not read, baked with their base "
-                         f"colour (or grey): {', '.join(sorted(self.fallbacks))}")
+            found.append("materials with no material output Cycles renders, baked with their viewport "
+                         f"colour: {', '.join(sorted(self.fallbacks))}")
         if self.missing_images:
             found.append("image textures with no pixels (missing file?), baked with the base colour: "
                          f"{', '.join(sorted(self.missing_images))}")
@@ -88,7 +98,7 @@ def _read_material(material) -> Surface:
     except _Unreadable:
         surface = None
     if surface is None:
-        return Surface(rho=_viewport_colour(material), fallback=True)
+        return Surface(rho=_viewport_colour(material), cycles_colour=("shader", "", ""), cycles_emission=True)
     return surface
 
 
@@ -96,38 +106,60 @@ def _read_shader(node) -> Surface | None:
     """ρ and emission of a shader node; None (or _Unreadable) where Goral cannot tell."""
     kind = node.bl_idname
     if kind == "ShaderNodeBsdfPrincipled":
-        rho, texture, uv_map, painted, sampling = _base_colour(node.inputs["Base Color"])
-        emission = _scaled(_plain_colour(node.inputs["Emission Color"]),
-                           _plain_value(node.inputs["Emission Strength"]))
-        layer, approximate, transmissive = _principled_layer(node, rho)
-        layer = None if layer.plain else layer               # Lambert: nothing laid over the base
-        return Surface(rho, emission, texture, uv_map, not_diffuse=transmissive,
-                       approximate=approximate or sampling is None, layer=layer, painted=painted,
-                       sampling=sampling or ("Linear", "REPEAT"))
+        surface = _diffuse_base(node, "Base Color")
+        surface.emission, surface.cycles_emission = _emission(node.inputs["Emission Color"],
+                                                              node.inputs["Emission Strength"])
+        layer, approximate, transmissive = _principled_layer(node, surface.rho)
+        surface.layer = None if layer.plain else layer           # Lambert: nothing laid over the base
+        surface.not_diffuse = transmissive
+        # a metal's tint is its base colour: one Goral reads only where it is a plain value
+        surface.approximate = approximate or (surface.cycles_colour is not None and layer.metal != (0, 0, 0))
+        return surface
     if kind == "ShaderNodeBsdfDiffuse":
-        rho, texture, uv_map, painted, sampling = _base_colour(node.inputs["Color"])
-        return Surface(rho, BLACK, texture, uv_map, painted=painted, approximate=sampling is None,
-                       sampling=sampling or ("Linear", "REPEAT"))
+        return _diffuse_base(node, "Color")
     if kind == "ShaderNodeEmission":
-        emission = _scaled(_plain_colour(node.inputs["Color"]), _plain_value(node.inputs["Strength"]))
-        return Surface(BLACK, emission)
+        emission, driven = _emission(node.inputs["Color"], node.inputs["Strength"])
+        return Surface(BLACK, emission, cycles_emission=driven)
     if kind == "ShaderNodeMixShader":
         fac = _plain_value(node.inputs[0])
         first, second = (_linked_node(node.inputs[k]) for k in (1, 2))
         a = _read_shader(first) if first is not None else Surface(BLACK, BLACK)
         b = _read_shader(second) if second is not None else Surface(BLACK, BLACK)
-        if a is None or b is None:
+        if a is None or b is None or a.cycles_colour or b.cycles_colour:
             return None
         texture = a.texture or b.texture
-        if texture is not None and fac not in (0.0, 1.0):
+        if (texture is not None or a.painted is not None or b.painted is not None) and fac not in (0.0, 1.0):
             return None  # a texture blended with another shader: not one albedo image
+        first_shown = fac < 1
         layer = a.layer if fac <= 0.5 and a.layer is not None else (b.layer or a.layer)
         return Surface(_mix(a.rho, b.rho, fac), _mix(a.emission, b.emission, fac),
-                       texture if (fac < 1 and a.texture) or (fac > 0 and b.texture) else None,
+                       texture if (first_shown and a.texture) or (fac > 0 and b.texture) else None,
                        a.uv_map or b.uv_map, not_diffuse=a.not_diffuse or b.not_diffuse,
                        approximate=a.approximate or b.approximate or (a.layer != b.layer and 0 < fac < 1),
-                       layer=layer)
+                       layer=layer, painted=a.painted if first_shown else b.painted,
+                       sampling=a.sampling if a.texture is not None else b.sampling,
+                       cycles_emission=a.cycles_emission or b.cycles_emission)
     return None
+
+
+def _diffuse_base(node, input_name: str) -> Surface:
+    """The diffuse base of a BSDF node: read from its colour input where Goral can (a value,
+    a flat UV-mapped Image Texture, a Color Attribute), else left to Cycles to evaluate."""
+    try:
+        rho, texture, uv_map, painted, sampling = _base_colour(node.inputs[input_name])
+    except _Unreadable:
+        rho, texture, uv_map, painted, sampling = GREY, None, "", None, None
+    if sampling is None:       # procedural, mixed, mapped or projected: Cycles evaluates it
+        return Surface(GREY, cycles_colour=("base", node.name, input_name))
+    return Surface(rho, BLACK, texture, uv_map, painted=painted, sampling=sampling)
+
+
+def _emission(colour, strength) -> tuple[tuple, bool]:
+    """Emitted radiance from plain colour and strength inputs, or (black, True) where nodes
+    drive either (Cycles evaluates it)."""
+    if colour.is_linked or strength.is_linked:
+        return BLACK, True
+    return _scaled(tuple(colour.default_value[:3]), float(strength.default_value)), False
 
 
 def _principled_layer(node, base) -> tuple[Layer, bool, bool]:
@@ -159,9 +191,9 @@ def _own_value(socket) -> tuple[float, bool]:
 
 def _base_colour(socket) -> tuple:
     """A base colour socket: its value, or an Image Texture's image, UV map and sampling
-    (None where Goral reads it only approximately: a projection other than Flat, or
+    (None where Goral does not map it itself: a projection other than Flat, or
     coordinates from nodes other than a UV Map), or the name of the Color Attribute
-    (vertex paint) plugged into it."""
+    (vertex paint) plugged into it. Raises _Unreadable for any other node."""
     node = _linked_node(socket)
     if node is not None and node.bl_idname == "ShaderNodeVertexColor":
         return GREY, None, "", node.layer_name, ("Linear", "REPEAT")
@@ -188,12 +220,6 @@ def _colour_input(socket) -> tuple[tuple, bpy.types.Image | None, str]:
 
 class _Unreadable(Exception):
     """A socket is driven by nodes Goral does not evaluate."""
-
-
-def _plain_colour(socket) -> tuple:
-    if socket.is_linked:
-        raise _Unreadable
-    return tuple(socket.default_value[:3])
 
 
 def _plain_value(socket) -> float:

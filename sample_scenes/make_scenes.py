@@ -1,4 +1,4 @@
-"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box, still life, furnished room, everyday room, painted low-poly.
+"""Regenerate Goral's sample .blend files from code: Cornell box, furnace box, still life, furnished room, everyday room, painted low-poly, node room.
 
 Run with the project's Python (bpy 5.0 as a module)::
 
@@ -637,9 +637,100 @@ def painted_lowpoly() -> bpy.types.Scene:
     return standard_view(scene, (0.0, -2.6, 1.6), (0.0, 0.0, 0.25), lens_mm=35.0)
 
 
+def node_room() -> bpy.types.Scene:
+    """Colours only Cycles' nodes know: a room whose every colour comes from a node set-up
+    an artist builds, none of which Goral reads itself (Cycles evaluates them for it).
+
+    3 × 3 × 2.5 m, closed, default Principled everywhere. The floor is an image checker
+    tiled by a Mapping node (× 3 on the UV map); the walls a Noise Texture through a Color
+    Ramp (Object coordinates); a box on the floor a Brick Texture (Generated); a ball a Mix
+    Shader of two Principled BSDFs by a Wave Texture; the light panel under the ceiling
+    emits through a Blackbody node (4500 K).
+    """
+    scene = new_scene()
+    W, H = 1.5, 2.5
+
+    def driven(name: str, build) -> bpy.types.Material:
+        material = principled_material(name, (0.8, 0.8, 0.8), roughness=0.5, specular=None)
+        tree = material.node_tree
+        tree.links.new(build(tree.nodes, tree.links), tree.nodes["Principled BSDF"].inputs["Base Color"])
+        return material
+
+    def tiled_image(nodes, links):
+        texture = nodes.new("ShaderNodeTexImage")
+        texture.image = checker_image("Floor Checker", 256, 16, (0.85, 0.8, 0.7), (0.2, 0.2, 0.22))
+        mapping = nodes.new("ShaderNodeMapping")
+        mapping.inputs["Scale"].default_value = (3.0, 3.0, 1.0)
+        links.new(nodes.new("ShaderNodeTexCoord").outputs["UV"], mapping.inputs["Vector"])
+        links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
+        return texture.outputs["Color"]
+
+    def noise_ramp(nodes, links):
+        noise = nodes.new("ShaderNodeTexNoise")
+        noise.inputs["Scale"].default_value = 2.0
+        links.new(nodes.new("ShaderNodeTexCoord").outputs["Object"], noise.inputs["Vector"])
+        ramp = nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = (0.75, 0.7, 0.6, 1.0)
+        ramp.color_ramp.elements[1].color = (0.35, 0.45, 0.55, 1.0)
+        links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
+        return ramp.outputs["Color"]
+
+    def bricks(nodes, links):
+        brick = nodes.new("ShaderNodeTexBrick")
+        brick.inputs["Color1"].default_value = (0.6, 0.2, 0.12, 1.0)
+        brick.inputs["Color2"].default_value = (0.45, 0.15, 0.1, 1.0)
+        brick.inputs["Mortar"].default_value = (0.7, 0.7, 0.65, 1.0)
+        brick.inputs["Scale"].default_value = 4.0
+        return brick.outputs["Color"]
+
+    floor = polygon_mesh("Floor", [np.array([(-W, -W, 0), (W, -W, 0), (W, W, 0), (-W, W, 0)], float)],
+                         driven("Tiled Floor", tiled_image))
+    set_uvs(floor, [(0, 0), (1, 0), (1, 1), (0, 1)])          # 48 × 48 tiles of 6.25 cm
+    mesh_object(scene, "Floor", floor)
+    corner = [(-W, -W, 0), (W, -W, 0), (W, W, 0), (-W, W, 0), (-W, -W, H), (W, -W, H), (W, W, H), (-W, W, H)]
+    plain = principled_material("Ceiling", (0.75, 0.75, 0.75), roughness=0.5, specular=None)
+    mesh_object(scene, "Ceiling", polygon_mesh("Ceiling", [np.array([corner[i] for i in (4, 7, 6, 5)], float)],
+                                               plain))
+    walls = [np.array([corner[i] for i in face], float)
+             for face in ((0, 4, 5, 1), (1, 5, 6, 2), (2, 6, 7, 3), (3, 7, 4, 0))]
+    mesh_object(scene, "Walls", polygon_mesh("Walls", walls, driven("Noisy Plaster", noise_ramp)))
+    box = mesh_object(scene, "Brick Box", boxes_mesh("Brick Box", [((0.6, 0.5, 0.5), (0.5, 0.4, 0.25))],
+                                                     driven("Bricks", bricks)))
+    box.rotation_euler.z = 0.3
+    ball_material = bpy.data.materials.new("Striped Ball")
+    tree = ball_material.node_tree
+    nodes, links = tree.nodes, tree.links
+    first = nodes["Principled BSDF"]
+    first.inputs["Base Color"].default_value = (0.1, 0.35, 0.6, 1.0)
+    second = nodes.new("ShaderNodeBsdfPrincipled")
+    second.inputs["Base Color"].default_value = (0.85, 0.8, 0.3, 1.0)
+    wave = nodes.new("ShaderNodeTexWave")
+    wave.inputs["Scale"].default_value = 3.0
+    mix = nodes.new("ShaderNodeMixShader")
+    links.new(wave.outputs["Fac"], mix.inputs["Fac"])
+    links.new(first.outputs["BSDF"], mix.inputs[1])
+    links.new(second.outputs["BSDF"], mix.inputs[2])
+    links.new(mix.outputs["Shader"], nodes["Material Output"].inputs["Surface"])
+    ball_material.diffuse_color = (0.5, 0.55, 0.45, 1.0)
+    ball = mesh_object(scene, "Ball", bmesh_mesh("Ball", lambda bm: bmesh.ops.create_uvsphere(
+        bm, u_segments=32, v_segments=16, radius=0.3), ball_material, smooth=True))
+    ball.location = (-0.5, -0.2, 0.3)
+    lamp = principled_material("Warm Panel", (0.8, 0.8, 0.8), roughness=0.5, specular=None,
+                               emission_strength=15.0)
+    blackbody = lamp.node_tree.nodes.new("ShaderNodeBlackbody")
+    blackbody.inputs["Temperature"].default_value = 4500.0
+    lamp.node_tree.links.new(blackbody.outputs["Color"],
+                             lamp.node_tree.nodes["Principled BSDF"].inputs["Emission Color"])
+    half, z = 0.35, H - 0.001
+    panel = np.array([(-half, -half, z), (-half, half, z), (half, half, z), (half, -half, z)], float)
+    mesh_object(scene, "Light Panel", polygon_mesh("Light Panel", [panel], lamp))
+    set_world(scene, (0.0, 0.0, 0.0), 0.0)
+    return standard_view(scene, (0.3, -1.4, 1.3), (0.0, 0.6, 0.6), lens_mm=18.0)
+
+
 SCENES = {"cornell_box": cornell_box, "furnace_box": furnace_box, "still_life": still_life,
           "furnished_room": furnished_room, "everyday_room": everyday_room,
-          "painted_lowpoly": painted_lowpoly}
+          "painted_lowpoly": painted_lowpoly, "node_room": node_room}
 
 
 def save(path: pathlib.Path) -> None:

@@ -462,3 +462,18 @@ def test_a_vertex_painted_scene_matches_the_diffuse_part_of_cycles(tmp_path, cac
     middle = columns[len(columns) // 2]
     for half in (ground & (np.arange(96) < middle)[None, :], ground & (np.arange(96) >= middle)[None, :]):
         assert relative_error(goral[half].mean(axis=0), passes["radiance"][half].mean(axis=0)).max() < 0.03
+
+
+# sample_scenes/node_room.blend: every colour from nodes Goral does not read itself (a
+# Mapping-tiled image floor, Noise → Color Ramp walls, a Brick box, a ball mixing two
+# Principled BSDFs by a Wave Texture, a panel emitting through a Blackbody node), which
+# Cycles evaluates into light maps for it (addon/cycles_colours.py).
+
+def test_colours_from_node_set_ups_match_the_diffuse_part_of_cycles(tmp_path, cache):
+    goral, passes, rows = against_diffuse_part(tmp_path, "node_room.blend", 512, cache)
+    index, names = passes["object_index"], passes["names"]
+    rows = [row for row in rows if row[0] != "Light Panel"]
+    print(f"\nnode room\n{table(rows)}")
+    assert {row[0] for row in rows} == {"Floor", "Walls", "Brick Box", "Ball"}   # the ceiling is out of view
+    for name, theirs, mine, _ in rows:
+        assert np.mean(mine) == pytest.approx(np.mean(theirs), rel=0.03), f"{name}\n{table(rows)}"
