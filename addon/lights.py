@@ -32,7 +32,7 @@ def export_lights(depsgraph: bpy.types.Depsgraph, warnings: list[str]) -> tuple[
                 lamp.update(spot_size=light.spot_size, spot_blend=light.spot_blend)
             lamps.append(lamp)
         elif light.type == "SUN":
-            lamps.append({"kind": "sun", "direction": axis, "power": power})
+            lamps.append({"kind": "sun", "direction": axis, "power": power, "angle": light.angle})
         elif light.type == "AREA":
             polygon = _area_polygon(light, matrix)
             area = _polygon_area(polygon)

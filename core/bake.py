@@ -19,7 +19,7 @@ from .matrix import BlockMatrix
 from .matrix import solve as solve_blocks
 from .geometry import PatchGeometry
 from .patches import Patches, recoloured, same_geometry, subdivide
-from .scene import AreaEmitters, CheckedScene, Scene, check
+from .scene import AreaEmitters, CheckedScene, Lamps, Scene, check
 
 Progress = Callable[[str, int, int], None]
 
@@ -156,6 +156,8 @@ class Bake:
     settings : the settings the bake ran with, the method's defaults filled in
     lights_key : what the direct light depends on besides geometry (a digest of the lights)
     node_direct : (q, 3) direct irradiance at the gather's nodes (None without a gather)
+    node_lamp_direct : (q, 3) the lamps' part of it (what samples replace where their
+        shadows cross a patch)
     gather_cache_status : as cache_status, for the final gather's rows
     elements : {"initial": patches subdivision made, "final": after adaptive refinement}
     warnings : one-line messages for the user (a discarded cache file, say)
@@ -184,6 +186,7 @@ class Bake:
     settings: BakeSettings | None = None
     lights_key: str = ""
     node_direct: np.ndarray | None = None
+    node_lamp_direct: np.ndarray | None = None
     gather_cache_status: str = "off"
     elements: dict = field(default_factory=dict)
 
@@ -199,10 +202,11 @@ class Bake:
         falloff crosses a patch, or None without lights or a final gather
         (``render.PixelDirect``).
 
-        Lamps by one shadow ray per sample (their shadows are hard); with
-        ``settings.pixel_emitters``, area lights and emissive faces too, integrated exactly
-        (the contour integral) with PIXEL_SHADOW_RAYS shadow rays per sample, which the
-        samples of a pixel average.
+        Lamps by shadow rays per sample (PIXEL_SHADOW_RAYS to a lamp with a size, for its
+        soft shadow); with ``settings.pixel_emitters``, area lights and emissive faces too,
+        integrated exactly (the contour integral) with PIXEL_SHADOW_RAYS shadow rays per
+        sample, which the samples of a pixel average. What the samples replace is the very
+        light the nodes were given, so their noise does not show as patches.
         """
         from .render import PixelDirect
 
@@ -213,9 +217,8 @@ class Bake:
         if self.gather is None or not (len(scene.lamps) or len(area) or len(faces)):
             return None
         lights = lighting.DirectLights(scene.lamps, area, faces, np.zeros(3), PIXEL_SHADOW_RAYS)
-        if not self.settings.pixel_emitters:      # the nodes' direct light of these lights alone
-            at_nodes = gather.direct(self.geometry, lights, self.gather, self.settings.form_factors.seed)
-            return PixelDirect.where_sharp(self.patches, lights, at_nodes, self.gather.frames.normals)
+        if not self.settings.pixel_emitters:      # the nodes' direct light of the lamps alone
+            return PixelDirect.where_sharp(self.patches, lights, self.node_lamp_direct, self.gather.frames.normals)
         # The nodes' own direct light (the same lights) is what the samples replace.
         return PixelDirect.where_sharp(self.patches, lights, self.node_direct, self.gather.frames.normals)
 
@@ -428,7 +431,7 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     exact_own = own if faces is not None else 0.0
     irradiance = direct + matrix.product(solution.radiosity - (own if transported else 0.0))
     clock = time.perf_counter()
-    found = node_direct = None
+    found = node_direct = node_lamp_direct = None
     gather_status = "off"
     if settings.gather_rays > 0:
         if same and reuse.gather is not None and reuse.gather.rays == settings.gather_rays:
@@ -436,12 +439,10 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
         else:
             found, gather_status = cached_gather(geometry, settings, cache, run, progress, warnings)
         if same_lights and found is reuse.gather and reuse.node_direct is not None:
-            node_direct = reuse.node_direct
+            node_direct, node_lamp_direct = reuse.node_direct, reuse.node_lamp_direct
         else:
-            display_lights = lighting.DirectLights(scene.lamps, scene.area_emitters, exact_faces, scene.sky,
-                                                   display_shadow_rays(settings.gather_rays))
             before = geometry.tracer.all_rays
-            node_direct = gather.direct(geometry, display_lights, found, settings.form_factors.seed, run)
+            node_lamp_direct, node_direct = _node_direct(geometry, scene, exact_faces, found, settings, run)
             rays += geometry.tracer.all_rays - before
         node_irradiance = gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi
         rays += found.rays_cast if gather_status != "reused" else 0
@@ -455,7 +456,22 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     return Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
                 node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
                 shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings,
-                plan.method, found, key, settings, lights_key, node_direct, gather_status)
+                plan.method, found, key, settings, lights_key, node_direct, node_lamp_direct, gather_status)
+
+
+def _node_direct(geometry, scene, exact_faces, found, settings: BakeSettings, run) -> tuple:
+    """Direct irradiance at the gather's nodes, (q, 3): the lamps' part and the whole."""
+    rays = display_shadow_rays(settings.gather_rays)
+    seed = settings.form_factors.seed
+    none = AreaEmitters.none()
+    lamps = np.zeros((len(found.frames), 3))
+    if len(scene.lamps):
+        lamps = gather.direct(geometry, lighting.DirectLights(scene.lamps, none, none, np.zeros(3), rays),
+                              found, seed, run)
+    if not (len(scene.area_emitters) or len(exact_faces)):
+        return lamps, lamps
+    others = lighting.DirectLights(Lamps.none(), scene.area_emitters, exact_faces, scene.sky, rays)
+    return lamps, lamps + gather.direct(geometry, others, found, seed, run)
 
 
 def _shown_radiance(patches: Patches, irradiance: np.ndarray) -> np.ndarray:

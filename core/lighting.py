@@ -10,13 +10,19 @@ import numpy as np
 from .formfactors import point_to_polygons
 from .geometry import PatchGeometry
 from .polygons import triangulate
-from .sampling import job_rng, shuffled_strata
+from .sampling import job_rng, shuffled_strata, tangent_frames
 from .scene import AreaEmitters, CheckedScene, Lamps
 
 
 def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
-                    geometry: PatchGeometry | None = None, lift: np.ndarray | None = None) -> np.ndarray:
-    """Irradiance from point, spot and sun lamps at points, with hard shadows.
+                    geometry: PatchGeometry | None = None, lift: np.ndarray | None = None,
+                    rng: np.random.Generator | None = None, shadow_rays: int = 4) -> np.ndarray:
+    """Irradiance from point, spot and sun lamps at points, with their shadows.
+
+    A lamp with a size (a point or spot's radius, a sun's angle) casts soft shadows, as in
+    Cycles: its visibility is the share of ``shadow_rays`` rays to stratified points of its
+    disk (or directions of its cone) that arrive, each weighted by the receiver's cosine
+    to it. Without ``rng``, or for a lamp of no size, one ray to its centre: hard shadows.
 
     Parameters
     ----------
@@ -35,9 +41,7 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
         if kind == "sun":
             towards = np.broadcast_to(-lamps.direction[index], points.shape)
             value = np.maximum(normals @ -lamps.direction[index], 0.0)
-            lit = value > 0
-            if geometry is not None and lit.any():
-                lit[lit] = ~geometry.tracer.occluded_towards(origins[lit], towards[lit])
+            size = np.tan(0.5 * lamps.angle[index])     # the sun's disk at unit distance
         else:
             offset = lamps.position[index] - points
             distance = np.linalg.norm(offset, axis=1)
@@ -49,12 +53,47 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
             if kind == "spot":
                 value *= spot_falloff(-towards @ lamps.direction[index],
                                       lamps.spot_size[index], lamps.spot_blend[index])
-            lit = value > 0
-            if geometry is not None and lit.any():
-                target = np.broadcast_to(lamps.position[index], points.shape)
-                lit[lit] = ~geometry.tracer.occluded(origins[lit], target[lit])
-        total += np.where(lit, value, 0.0)[:, None] * lamps.power[index]
+            size = lamps.radius[index]
+        lit = np.flatnonzero(value > 0)
+        if geometry is not None and len(lit):
+            if size > 0 and rng is not None:
+                value[lit] *= _soft_visibility(geometry, origins[lit], normals[lit], towards[lit],
+                                               None if kind == "sun" else lamps.position[index], size,
+                                               rng, shadow_rays)
+            elif kind == "sun":
+                value[lit] *= ~geometry.tracer.occluded_towards(origins[lit], towards[lit])
+            else:
+                target = np.broadcast_to(lamps.position[index], (len(lit), 3))
+                value[lit] *= ~geometry.tracer.occluded(origins[lit], target)
+        total += value[:, None] * lamps.power[index]
     return total
+
+
+def _soft_visibility(geometry, origins, normals, towards, position, size, rng, shadow_rays) -> np.ndarray:
+    """Share of a sized lamp seen from each origin, (k,): rays to stratified points of a
+    disk across the line of sight, of radius ``size`` round ``position`` (a point or spot),
+    or in directions through a disk of radius ``size`` at unit distance (a sun, position
+    None), each weighted by the receiver's cosine to it."""
+    k = len(origins)
+    per_axis = max(1, int(round(np.sqrt(shadow_rays))))
+    uv = shuffled_strata(k, per_axis, rng)                                  # (k, s, 2)
+    radius = size * np.sqrt(uv[..., 0])
+    turn = 2 * np.pi * uv[..., 1]
+    across, up = tangent_frames(towards)
+    shift = radius[..., None] * (np.cos(turn)[..., None] * across[:, None] + np.sin(turn)[..., None] * up[:, None])
+    sources = np.repeat(origins, uv.shape[1], axis=0)
+    if position is None:
+        directions = towards[:, None] + shift
+        directions /= np.linalg.norm(directions, axis=2, keepdims=True)
+        blocked = geometry.tracer.occluded_towards(sources, directions.reshape(-1, 3)).reshape(k, -1)
+    else:
+        targets = position + shift
+        directions = targets - origins[:, None]
+        directions /= np.maximum(np.linalg.norm(directions, axis=2, keepdims=True), 1e-300)
+        blocked = geometry.tracer.occluded(sources, targets.reshape(-1, 3)).reshape(k, -1)
+    weight = np.maximum(np.einsum("ksd,kd->ks", directions, normals), 0.0)
+    total = weight.sum(axis=1)
+    return np.where(total > 0, (weight * ~blocked).sum(axis=1) / np.maximum(total, 1e-300), 1.0)
 
 
 def _lifted(points, normals, geometry, lift=None):
@@ -239,7 +278,7 @@ class DirectLights:
         """Irradiance from lamps, area lights and emissive faces at points, (k, 3); no sky."""
         total = np.zeros((len(points), 3))
         if len(self.lamps):
-            total += lamp_irradiance(self.lamps, points, normals, geometry, lift)
+            total += lamp_irradiance(self.lamps, points, normals, geometry, lift, rng, self.shadow_rays)
         if len(self.area):
             total += area_irradiance(self.area, points, normals, rng, geometry, self.shadow_rays, lift)
         if len(self.faces):

@@ -29,6 +29,7 @@ class Lamps:
     radius : (l,) float64, metres; with soft falloff (Cycles' default) irradiance is
         scaled by d² / (d² + r²), without it a sphere light equals a point light
     soft_falloff : (l,) bool
+    angle : (l,) float64, radians, the angular diameter of a sun (soft shadows; 0: hard)
     """
 
     kind: np.ndarray
@@ -39,6 +40,7 @@ class Lamps:
     spot_blend: np.ndarray
     radius: np.ndarray
     soft_falloff: np.ndarray
+    angle: np.ndarray
 
     @classmethod
     def none(cls) -> Lamps:
@@ -47,7 +49,7 @@ class Lamps:
     @classmethod
     def make(cls, lamps: list[dict]) -> Lamps:
         """Lamps from dicts: kind, position, direction, power, spot_size, spot_blend, radius,
-        soft_falloff (missing keys take Cycles' defaults, radius 0)."""
+        soft_falloff, angle (missing keys take Cycles' defaults, but radius and angle 0)."""
         kind = np.array([lamp["kind"] for lamp in lamps], dtype=object)
         for name in kind:
             if name not in LAMP_KINDS:
@@ -65,7 +67,8 @@ class Lamps:
         return cls(kind, column("position", 0.0, (3,)), direction / np.where(length > 0, length, 1),
                    column("power", 0.0, (3,)), column("spot_size", np.pi / 4, ()),
                    column("spot_blend", 0.15, ()), column("radius", 0.0, ()),
-                   np.array([bool(lamp.get("soft_falloff", True)) for lamp in lamps], bool))
+                   np.array([bool(lamp.get("soft_falloff", True)) for lamp in lamps], bool),
+                   column("angle", 0.0, ()))
 
     def __len__(self) -> int:
         return len(self.kind)

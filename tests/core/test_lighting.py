@@ -101,6 +101,41 @@ def test_lamp_shadows_come_from_occluders():
     assert np.all(lit[1] > 1.0)                     # beside it: sun (1) plus some point light
 
 
+def disk_share_beyond(offset: np.ndarray) -> np.ndarray:
+    """Share of a uniform unit disk on the far side of a line at ``offset`` from its centre."""
+    c = np.clip(offset, -1.0, 1.0)
+    return (np.arccos(c) - c * np.sqrt(1 - c * c)) / np.pi
+
+
+@pytest.mark.parametrize("kind", ["sun", "point"])
+def test_a_lamp_with_a_size_casts_the_penumbra_of_its_disk(kind):
+    """Under the straight edge of a wide plank, a sun of angle 2α (or a sphere lamp of
+    radius r high above) is seen through a segment of its disk: across the penumbra the
+    light falls as the share of a disk beyond a line, as in Cycles."""
+    plank = Scene.from_polygons([[[-20, -20, 1], [0, -20, 1], [0, 20, 1], [-20, 20, 1]]], rho=0.5,
+                                emission=1.0, two_sided=True)          # lit, so the scene checks
+    geometry = PatchGeometry(subdivide(check(plank), 40.0))
+    if kind == "sun":
+        half = 0.1
+        lamps = Lamps.make([{"kind": "sun", "direction": (0, 0, -1), "power": (1,) * 3, "angle": 2 * half}])
+        reach = np.tan(half)                           # the penumbra's half width at height 1
+    else:
+        height, radius = 100.0, 5.0
+        lamps = Lamps.make([{"kind": "point", "position": (0, 0, height), "power": (1,) * 3,
+                             "radius": radius, "soft_falloff": False}])
+        reach = radius / (height - 1)
+    x = np.linspace(-1.2, 1.2, 13) * reach
+    points = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1).repeat(400, axis=0)
+    normals = np.tile(UP, (len(x), 1))
+    unshadowed = lamp_irradiance(lamps, points[::400], normals)[:, 0]
+    soft = lamp_irradiance(lamps, points, np.tile(UP, (len(points), 1)), geometry,
+                           rng=np.random.default_rng(1), shadow_rays=64)[:, 0]
+    seen = soft.reshape(len(x), -1).mean(axis=1) / unshadowed
+    np.testing.assert_allclose(seen, disk_share_beyond(-x / reach), atol=0.01)
+    hard = lamp_irradiance(lamps, points[::400], normals, geometry)[:, 0] / unshadowed
+    np.testing.assert_array_equal(hard, x > 0)          # no rng: one ray to the centre, as before
+
+
 def test_spot_cone_and_blend():
     size = np.radians(60)
     cos_half = np.cos(size / 2)

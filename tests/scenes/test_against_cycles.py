@@ -477,3 +477,51 @@ def test_colours_from_node_set_ups_match_the_diffuse_part_of_cycles(tmp_path, ca
     assert {row[0] for row in rows} == {"Floor", "Walls", "Brick Box", "Ball"}   # the ceiling is out of view
     for name, theirs, mine, _ in rows:
         assert np.mean(mine) == pytest.approx(np.mean(theirs), rel=0.03), f"{name}\n{table(rows)}"
+
+
+# Contacts at an angle, made as artists make them (Blender's primitives, default
+# Principled): a cube sunk 15 cm into a floor, a box without a bottom standing on it and a
+# cylinder pushed through it, under a sun of angle 0.05 rad (soft shadows) and a sky.
+# Nothing is cut where faces meet at an angle; the patches that straddle such a line see
+# both sides of it, yet measured with bpy 5.0.1 at medium: objects −0.8 … +0.2 %.
+
+def test_objects_sunk_into_standing_on_and_through_a_floor_match_cycles(tmp_path, cache):
+    import bmesh
+    from mathutils import Vector
+
+    scene = blends.empty_scene()
+    scene.render.resolution_x, scene.render.resolution_y = 96, 72
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(-0.7, 0.2, 0.15))          # half buried
+    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.6, 0.3, 0.3))
+    open_box = bpy.context.object
+    mesh = bmesh.new()
+    mesh.from_mesh(open_box.data)
+    bmesh.ops.delete(mesh, geom=[f for f in mesh.faces if f.normal.z < -0.9], context="FACES_ONLY")
+    mesh.to_mesh(open_box.data)
+    mesh.free()
+    bpy.ops.mesh.primitive_cylinder_add(radius=0.12, depth=1.2, location=(0.0, -0.6, 0.4))   # through
+    for obj, name, colour in zip(bpy.context.scene.objects, ("Floor", "Sunk Cube", "Open Box", "Post"),
+                                 ((0.7, 0.7, 0.7), (0.7, 0.2, 0.1), (0.2, 0.3, 0.7), (0.7, 0.7, 0.7))):
+        obj.name = name
+        obj.data.materials.append(blends.material(name, colour, specular=0.5))
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy, sun.data.angle = 3.0, 0.05
+    sun.rotation_euler = (0.7, 0.0, 0.9)
+    scene.collection.objects.link(sun)
+    blends.world(scene, (0.6, 0.75, 1.0), 0.5)
+    camera = blends.camera(scene, location=(0.0, -3.2, 2.2))
+    camera.rotation_euler = (Vector((0.0, 0.0, 0.2)) - camera.location).to_track_quat("-Z", "Y").to_euler()
+    camera.data.lens = 30.0
+    source = blends.save(tmp_path / "contacts.blend")
+    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
+    bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
+    passes = cr.diffuse_part(cr.configure_reference(bpy.context.scene, samples=256, resolution=(96, 72),
+                                                    glossy_bounces=64))
+    cycles = cr.per_object_mean(passes["radiance"], passes["object_index"], passes["names"])
+    ours = cr.per_object_mean(goral, passes["object_index"], passes["names"])
+    rows = [(name, cycles[name], ours[name], None) for name in cycles]
+    print(f"\ncontacts at an angle\n{table(rows)}")
+    assert {row[0] for row in rows} == {"Floor", "Sunk Cube", "Open Box", "Post"}
+    for name, theirs, mine, _ in rows:
+        assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
