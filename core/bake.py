@@ -11,7 +11,7 @@ from typing import Callable, Sequence
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import adaptive, formfactors, gather, layers, lighting, methods, shading, solvers, sparse
+from . import adaptive, formfactors, gather, glossy, layers, lighting, methods, shading, solvers, sparse
 from .cache import FormFactorCache, cache_key
 from .errors import CacheError, SceneError
 from .formfactors import FormFactorSettings
@@ -418,7 +418,11 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     rays += geometry.tracer.all_rays - before
     own = np.pi * patches.emission  # what emitters give by themselves
     transported = faces_direct and faces is not None
-    reflected = _direct_reflectance(patches, patch_lights) * direct
+    # The specular share of the lights' direct light goes where the lobes send it (core/glossy.py).
+    sent = glossy.redirect(geometry, patch_lights, direct - np.pi * np.asarray(scene.sky)[None, :] * escape[:, None],
+                           settings.form_factors.seed)
+    reflected = (np.maximum(_direct_reflectance(patches, patch_lights) * direct - sent.taken, 0.0)
+                 + patches.rho * sent.landed)
     emitted = reflected if transported else own + reflected
     solution = solve_blocks(settings.solver, matrix, patches.rho, emitted, patches.areas, settings.tolerance)
     if transported:  # solved for the reflected light only; emitters add their own
@@ -429,7 +433,7 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     # What reaches others through the form factors: all of B, less the emission of faces
     # that are integrated exactly as lights.
     exact_own = own if faces is not None else 0.0
-    irradiance = direct + matrix.product(solution.radiosity - (own if transported else 0.0))
+    irradiance = direct + sent.landed + matrix.product(solution.radiosity - (own if transported else 0.0))
     clock = time.perf_counter()
     found = node_direct = node_lamp_direct = None
     gather_status = "off"
@@ -444,7 +448,8 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
             before = geometry.tracer.all_rays
             node_lamp_direct, node_direct = _node_direct(geometry, scene, exact_faces, found, settings, run)
             rays += geometry.tracer.all_rays - before
-        node_irradiance = gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky) / np.pi
+        node_irradiance = (gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky)
+                           + shading.node_values(patches, sent.landed)) / np.pi
         rays += found.rays_cast if gather_status != "reused" else 0
         node_radiance = (shading.node_values(patches, patches.shown()) * node_irradiance
                          + shading.node_values(patches, patches.emission))

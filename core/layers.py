@@ -9,8 +9,10 @@ single-scattering albedo computed here, docs/materials.md). For radiosity that g
 - the colour shown (a pixel, or a baked corner seen along its normal): the diffuse
   part alone, base · w · (1 − E(μ)), as Cycles' diffuse passes show;
 - the light sent back into the room: the diffuse part over all directions,
-  base · w · (1 − Ē), plus what the layers reflect, w · Ē and a metal's colour, spread
-  as if diffuse (the light the specular layer reflects is not lost to the room).
+  base · w · (1 − Ē), plus what the layers reflect, w · Ē and a metal's colour (the
+  light the specular layer reflects is not lost to the room). Of the lamps' light that
+  share is traced where the lobes send it (core/glossy.py); the rest is spread as if
+  diffuse.
 
 Ē is E's cosine-weighted mean over the hemisphere. An optional clear coat is one more
 layer over everything.
@@ -126,7 +128,7 @@ def _table(roughness: float, eta: float) -> np.ndarray:
         cosine = half @ view
         light = 2.0 * cosine[:, None] * half - view
         up = light[:, 2] > 0
-        lam_v, lam_l = _smith_lambda(mu, alpha), _smith_lambda(np.maximum(light[:, 2], 1e-9), alpha)
+        lam_v, lam_l = smith_lambda(mu, alpha), smith_lambda(np.maximum(light[:, 2], 1e-9), alpha)
         weight = np.where(up, (1.0 + lam_v) / (1.0 + lam_v + lam_l), 0.0)
         table[index] = float((fresnel(cosine, eta) * weight).mean())
     table[0] = table[1] + (table[1] - table[2])          # μ = 0 by extrapolation
@@ -134,24 +136,35 @@ def _table(roughness: float, eta: float) -> np.ndarray:
 
 
 def _visible_normals(view, alpha, u1, u2):
-    """Microfacet normals distributed as GGX's visible normals from ``view`` (Heitz 2018)."""
-    stretched = np.array([alpha * view[0], alpha * view[1], view[2]])
-    stretched /= np.linalg.norm(stretched)
-    t1 = np.cross([0.0, 0.0, 1.0], stretched) if stretched[2] < 0.9999 else np.array([1.0, 0.0, 0.0])
-    t1 /= np.linalg.norm(t1)
+    """Microfacet normals distributed as GGX's visible normals from one ``view`` (3,)."""
+    count = len(u1)
+    return visible_normals(np.broadcast_to(view, (count, 3)), np.full(count, alpha), u1, u2)
+
+
+def visible_normals(views: np.ndarray, alphas: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """Microfacet normals distributed as GGX's visible normals (Heitz 2018), (k, 3), in
+    frames whose z is the surface normal: one per view (k, 3) (unit, z > 0), roughness
+    α (k,) and pair of uniform numbers u1, u2 (k,)."""
+    alphas = np.asarray(alphas, float)
+    stretched = np.stack([alphas * views[:, 0], alphas * views[:, 1], views[:, 2]], axis=1)
+    stretched /= np.linalg.norm(stretched, axis=1, keepdims=True)
+    t1 = np.cross([0.0, 0.0, 1.0], stretched)
+    length = np.linalg.norm(t1, axis=1, keepdims=True)
+    t1 = np.where(length > 1e-6, t1 / np.maximum(length, 1e-300), [[1.0, 0.0, 0.0]])
     t2 = np.cross(stretched, t1)
     radius = np.sqrt(u1)
     phi = 2.0 * np.pi * u2
     p1, p2 = radius * np.cos(phi), radius * np.sin(phi)
-    s = 0.5 * (1.0 + stretched[2])
+    s = 0.5 * (1.0 + stretched[:, 2])
     p2 = (1.0 - s) * np.sqrt(1.0 - p1 * p1) + s * p2
     p3 = np.sqrt(np.maximum(0.0, 1.0 - p1 * p1 - p2 * p2))
     normal = p1[:, None] * t1 + p2[:, None] * t2 + p3[:, None] * stretched
-    normal = np.stack([alpha * normal[:, 0], alpha * normal[:, 1], np.maximum(normal[:, 2], 1e-9)], axis=1)
+    normal = np.stack([alphas * normal[:, 0], alphas * normal[:, 1], np.maximum(normal[:, 2], 1e-9)], axis=1)
     return normal / np.linalg.norm(normal, axis=1, keepdims=True)
 
 
-def _smith_lambda(cosine, alpha):
+def smith_lambda(cosine, alpha):
+    """Smith's Λ of GGX for a direction at ``cosine`` to the normal."""
     tangent2 = (1.0 - cosine * cosine) / (cosine * cosine)
     return 0.5 * (np.sqrt(1.0 + alpha * alpha * tangent2) - 1.0)
 

@@ -287,36 +287,48 @@ class DirectLights:
         return total
 
 
-def incidence(lights: DirectLights, points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where the direct light at points comes from, roughly: each light's unshadowed
-    irradiance there (its brightest band) and the cosine it arrives at, (k, l) each; the
-    sky is the last column with cosine NaN (light from everywhere). For layers, whose
-    reflection grows towards grazing light (core/layers.py); no ray is cast."""
-    weights, cosines = [], []
+def arrivals(lights: DirectLights, points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the direct light at points comes from, roughly: each lamp's, area light's and
+    emitter's unshadowed irradiance there (its brightest band), (k, l), and the unit
+    direction towards it, (k, l, 3) (an emitter's centre). No ray is cast."""
+    weights, towards = [], []
     lamps = lights.lamps
     for index in range(len(lamps)):
         if lamps.kind[index] == "sun":
-            cosine = np.broadcast_to(normals @ -lamps.direction[index], (len(points),))
-            value = np.maximum(cosine, 0.0)
+            direction = np.broadcast_to(-lamps.direction[index], points.shape)
+            value = np.maximum(normals @ -lamps.direction[index], 0.0)
         else:
             offset = lamps.position[index] - points
             distance = np.maximum(np.linalg.norm(offset, axis=1), 1e-300)
-            cosine = np.einsum("kd,kd->k", normals, offset) / distance
-            value = np.maximum(cosine, 0.0) / distance ** 2
+            direction = offset / distance[:, None]
+            value = np.maximum(np.einsum("kd,kd->k", normals, direction), 0.0) / distance ** 2
         weights.append(value * lamps.power[index].max())
-        cosines.append(cosine)
+        towards.append(direction)
     for emitters in (lights.area, lights.faces):
         for polygon, radiance in zip(emitters.polygons, emitters.radiance):
             area_vector = 0.5 * np.cross(polygon - polygon[0], np.roll(polygon, -1, axis=0) - polygon[0]).sum(0)
             offset = polygon.mean(axis=0) - points
             distance = np.maximum(np.linalg.norm(offset, axis=1), 1e-300)
-            cosine = np.einsum("kd,kd->k", normals, offset) / distance
+            direction = offset / distance[:, None]
             facing = np.maximum(-(offset @ area_vector) / distance, 0.0)       # its area seen from the point
+            cosine = np.einsum("kd,kd->k", normals, direction)
             weights.append(np.maximum(cosine, 0.0) * facing / distance ** 2 * radiance.max())
-            cosines.append(cosine)
-    weights.append(np.full(len(points), np.pi * float(np.max(lights.sky))))
-    cosines.append(np.full(len(points), np.nan))
-    return np.stack(weights, axis=1), np.clip(np.stack(cosines, axis=1), 0.0, 1.0)
+            towards.append(direction)
+    if not weights:
+        return np.zeros((len(points), 0)), np.zeros((len(points), 0, 3))
+    return np.stack(weights, axis=1), np.stack(towards, axis=1)
+
+
+def incidence(lights: DirectLights, points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the direct light at points comes from, roughly: each light's unshadowed
+    irradiance there (its brightest band) and the cosine it arrives at, (k, l) each; the
+    sky is the last column with cosine NaN (light from everywhere). For layers, whose
+    reflection grows towards grazing light (core/layers.py); no ray is cast."""
+    weights, towards = arrivals(lights, points, normals)
+    cosines = np.einsum("kld,kd->kl", towards, normals)
+    sky = np.full((len(points), 1), np.pi * float(np.max(lights.sky)))
+    return (np.concatenate([weights, sky], axis=1),
+            np.clip(np.concatenate([cosines, np.full((len(points), 1), np.nan)], axis=1), 0.0, 1.0))
 
 
 def direct_irradiance(geometry: PatchGeometry, lights: DirectLights, escape: np.ndarray,

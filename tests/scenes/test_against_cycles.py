@@ -411,12 +411,11 @@ def test_the_default_principled_layer_reflects_what_cycles_shows(tmp_path):
 # emissive panel 1 mm under the ceiling, a fine checker floor, shelves against the back
 # wall and boxes on the floor. Against the diffuse part of Cycles' render (glossy bounces
 # on, so the layers' reflections light the room as they do in Cycles), measured with bpy
-# 5.0.1 at medium: objects −1.3 … +1.6 % but the ceiling, +3.4 %, and the image mean
-# without the panel's pixels +0.6 … +1.0 %. Before the panel's outline was cut into the
+# 5.0.1 at medium: objects −1.0 … +2.3 %. Before the panel's outline was cut into the
 # ceiling, the gap's light leaked into the room: +24 % on the image mean in a room of
-# Lambert greys. The ceiling's excess: Goral spreads what the specular layer reflects as
-# if it were diffuse, so some of the walls' glancing reflections, which Cycles sends
-# on downwards, reach the ceiling.
+# Lambert greys. Before the specular share of the panel's light was traced where the
+# layers send it (core/glossy.py), the ceiling was +2.7 … +4.1 %: spread as if diffuse,
+# the walls' glancing reflections, which go down to the floor, reached the ceiling.
 
 def against_diffuse_part(tmp_path, sample: str, samples: int, cache):
     """A sample scene baked at medium and rendered 96×72, and Cycles' diffuse part of it:
@@ -438,8 +437,7 @@ def test_an_everyday_room_matches_the_diffuse_part_of_cycles(tmp_path, cache):
     rows = [row for row in rows if row[0] != "Light Panel"]
     print(f"\neveryday room\n{table(rows)}")
     for name, theirs, mine, _ in rows:
-        limit = 0.05 if name == "Ceiling" else 0.03
-        assert np.mean(mine) == pytest.approx(np.mean(theirs), rel=limit), f"{name}\n{table(rows)}"
+        assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
     panel = {name: key for key, name in names.items()}["Light Panel"]
     keep = cr.interior_mask(index != panel, True, erode=1)          # no panel pixel within 1 px
     np.testing.assert_allclose(goral[keep].mean(axis=0), passes["radiance"][keep].mean(axis=0), rtol=0.03)
@@ -525,3 +523,37 @@ def test_objects_sunk_into_standing_on_and_through_a_floor_match_cycles(tmp_path
     assert {row[0] for row in rows} == {"Floor", "Sunk Cube", "Open Box", "Post"}
     for name, theirs, mine, _ in rows:
         assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
+
+
+# A glossy floor of black base (default Principled, roughness 0.5) under a spot that lights
+# only the floor; a white Lambert wall beside it gets no light but what the floor's specular
+# layer reflects. Measured with bpy 5.0.1 at medium: the wall +6.9 % against Cycles with
+# that reflection traced where the lobe sends it (core/glossy.py), +55 % when it was
+# spread as if diffuse.
+
+def test_a_wall_lit_only_by_a_glossy_floor_s_reflection_matches_cycles(tmp_path, cache):
+    from mathutils import Vector
+
+    scene = blends.empty_scene()
+    floor = blends.plane(scene, "Floor", size=4.0, mat=blends.material("Glossy Black", (0.0, 0.0, 0.0),
+                                                                       specular=0.5))
+    wall = blends.mesh_object(scene, "Wall", [(1.5, -2, 0), (1.5, -2, 2), (1.5, 2, 2), (1.5, 2, 0)],
+                              [(0, 1, 2, 3)], blends.material("White", (0.8, 0.8, 0.8)))
+    assert floor and wall.data.polygons[0].normal.x < 0               # facing the floor's middle
+    spot = bpy.data.objects.new("Spot", bpy.data.lights.new("Spot", "SPOT"))
+    spot.data.energy, spot.data.spot_size, spot.data.spot_blend = 200.0, 0.7, 0.0
+    spot.location = (0.0, 0.0, 2.0)                                   # straight down: the floor alone
+    scene.collection.objects.link(spot)
+    camera = blends.camera(scene, location=(-1.5, 0.0, 1.2))
+    camera.rotation_euler = (Vector((1.5, 0.0, 0.8)) - camera.location).to_track_quat("-Z", "Y").to_euler()
+    camera.data.lens = 20.0
+    blends.world(scene)
+    source = blends.save(tmp_path / "glossy_floor.blend")
+    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
+    bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
+    passes = cr.diffuse_part(cr.configure_reference(bpy.context.scene, samples=512, resolution=(96, 72),
+                                                    glossy_bounces=64))
+    cycles = cr.per_object_mean(passes["radiance"], passes["object_index"], passes["names"])
+    ours = cr.per_object_mean(goral, passes["object_index"], passes["names"])
+    print(f"\nwall lit by a glossy floor: Cycles {np.round(cycles['Wall'], 5)}, Goral {np.round(ours['Wall'], 5)}")
+    assert relative_error(ours["Wall"], cycles["Wall"]).max() < 0.15
