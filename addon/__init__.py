@@ -1,23 +1,24 @@
 """Blender side of Goral: UI, export of scenes to core arrays, write-back."""
 
-import bpy
+from . import operators, panels, properties
 
 # Submodules, each with its own register/unregister; registered in this order
 # and unregistered in reverse, so later modules may rely on earlier ones.
-modules = ()
-
-classes = ()
-
-_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+modules = (properties, operators, panels)
 
 
 def register() -> None:
-    _register_classes()
     for module in modules:
         module.register()
 
 
 def unregister() -> None:
+    from . import job
+
+    if job.running is not None:           # disabling mid-bake: stop it, write nothing
+        job.running.cancel()
+        job.running.wait(timeout=5.0)
+        job.running = None
+    job.last = None
     for module in reversed(modules):
         module.unregister()
-    _unregister_classes()

@@ -120,10 +120,10 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     depsgraph = bpy.context.evaluated_depsgraph_get()
     exported = export_scene(scene, depsgraph)
     camera = export_camera(scene, depsgraph, options.resolution) if options.renders else None
-    view = _view_settings(scene)
+    view = view_settings(scene)
     if any(p.suffix.lower() == ".png" for p in options.renders):
         images.check_display(view["view"], view["look"], view["display"])
-    settings, aa = _settings(options, exported.scene, scene.unit_settings.scale_length)
+    settings, aa = bake_settings(options, exported.scene, scene.unit_settings.scale_length)
     seconds = {"export": time.perf_counter() - clock}
     _stage_done(progress, "export")
 
@@ -174,7 +174,8 @@ def _stage_done(progress, stage: str) -> None:
         progress(stage, 1, 1)
 
 
-def _settings(options: BakeOptions, scene, unit_scale: float):
+def bake_settings(options: BakeOptions, scene, unit_scale: float):
+    """The engine's settings, and render samples per pixel side, for these options and scene."""
     preset = QUALITY[options.quality]
     if options.patch_size is not None:
         patch_size = options.patch_size / unit_scale   # metres → scene units
@@ -193,7 +194,7 @@ def _settings(options: BakeOptions, scene, unit_scale: float):
     return settings, options.aa or preset["aa"]
 
 
-def _view_settings(scene) -> dict:
+def view_settings(scene) -> dict:
     view = scene.view_settings
     return {"view": view.view_transform, "look": view.look, "exposure": view.exposure,
             "gamma": view.gamma, "display": scene.display_settings.display_device}

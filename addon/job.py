@@ -1,0 +1,178 @@
+"""A bake as Blender's UI runs it: the scene read on the main thread, the engine in a
+worker thread, the colours written back on the main thread.
+
+No thread but Blender's own touches ``bpy``: ``prepare`` exports the scene to arrays
+before the work starts, ``BakeJob`` runs the engine on them (Embree and numpy release
+the GIL, so the viewport stays usable) and speaks only through a queue, and ``apply``
+writes the colours after it ends. A cancelled or failed job writes nothing.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import bpy
+
+from ..core import bake as core_bake
+from ..core.cache import FormFactorCache
+from ..core.errors import GoralError
+from .export import Export, export_scene
+from .headless import BakeOptions, bake_settings
+from .writeback import write_back
+
+# The stages a bake reports, in order, with their share of a typical bake's time (for
+# one progress bar and its estimate; form factors dominate, as in the paper).
+STAGES = {"export": 0.05, "form_factors": 0.55, "solve": 0.1, "gather": 0.25, "writeback": 0.05}
+LABELS = {"export": "Exporting", "form_factors": "Form factors", "solve": "Solving", "gather": "Final gather",
+          "writeback": "Writing colours", "render": "Rendering"}
+
+
+class Cancelled(Exception):
+    """The user stopped the bake."""
+
+
+@dataclass
+class Prepared:
+    """Everything a bake needs, read from Blender on the main thread.
+
+    exported : the scene as arrays and the objects colours go back to
+    settings : the engine's settings; aa : render samples per pixel side
+    receivers : names of the objects that get colours (None: all)
+    cache : the form-factor cache to use (None: none)
+    """
+
+    exported: Export
+    settings: core_bake.BakeSettings
+    aa: int
+    receivers: set | None = None
+    cache: FormFactorCache | None = None
+
+
+def options_of(scene: bpy.types.Scene) -> BakeOptions:
+    """The CLI's options for what the Radiosity panel (``Scene.goral``) asks."""
+    goral = scene.goral
+    patch = goral.patch_size * scene.unit_settings.scale_length if goral.patch_size > 0 else None
+    return BakeOptions(input=Path(bpy.data.filepath or "untitled.blend"), quality=goral.quality.lower(),
+                       patch_size=patch, workers=0, use_cache=goral.use_cache)
+
+
+def prepare(context: bpy.types.Context) -> Prepared:
+    """Reads the scene to bake (main thread). Raises GoralError for a scene that cannot be baked."""
+    scene = context.scene
+    exported = export_scene(scene, context.evaluated_depsgraph_get())
+    options = options_of(scene)
+    settings, aa = bake_settings(options, exported.scene, scene.unit_settings.scale_length)
+    receivers = None
+    if scene.goral.selected_only:
+        receivers = {obj.name for obj in context.selected_objects}
+        if not receivers:
+            raise GoralError("nothing is selected: select the objects to bake, or untick Selected Only")
+    return Prepared(exported, settings, aa, receivers, FormFactorCache(None) if options.use_cache else None)
+
+
+def apply(prepared: Prepared, result: core_bake.Bake) -> tuple[int, list[str]]:
+    """Writes the colours back (main thread); returns how many objects got them, and warnings."""
+    warnings = list(prepared.exported.warnings) + list(result.warnings)
+    objects = prepared.exported.objects
+    if prepared.receivers is not None:
+        objects = [o for o in objects if o.original is not None and o.original.name in prepared.receivers]
+    return write_back(objects, result.corner_radiance, result.corner_irradiance, warnings), warnings
+
+
+@dataclass
+class Progress:
+    """Where a running bake is, as the panel and the status bar show it."""
+
+    stage: str = "export"
+    done: int = 0
+    total: int = 1
+    started: float = field(default_factory=time.perf_counter)
+
+    @property
+    def fraction(self) -> float:
+        """Share of the whole bake done, from the stages' typical shares."""
+        names = list(STAGES)
+        index = names.index(self.stage) if self.stage in STAGES else len(names) - 1
+        before = sum(STAGES[name] for name in names[:index])
+        within = STAGES.get(self.stage, 0.0) * (self.done / max(self.total, 1))
+        return min(before + within, 1.0)
+
+    def text(self) -> str:
+        elapsed = time.perf_counter() - self.started
+        fraction = self.fraction
+        left = f", about {elapsed * (1 - fraction) / fraction:.0f} s left" if fraction > 0.05 else ""
+        return f"{LABELS.get(self.stage, self.stage)} {self.done}/{self.total}{left}"
+
+
+class BakeJob:
+    """The engine on a prepared scene, in a worker thread.
+
+    Messages come back through ``poll()``: ("progress", Progress), then one of
+    ("done", Bake), ("cancelled", None), ("error", one-line message) or
+    ("crash", (summary, traceback)). ``cancel()`` makes the engine stop at its next
+    job boundary: jobs already running finish, no later one starts.
+    """
+
+    def __init__(self, prepared: Prepared):
+        self.prepared = prepared
+        self.progress = Progress()
+        self.result: core_bake.Bake | None = None
+        self._messages: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="goral-bake", daemon=True)
+
+    def start(self) -> BakeJob:
+        self._thread.start()
+        return self
+
+    def cancel(self) -> None:
+        self._stop.set()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Waits for the worker thread to end; whether it has."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def poll(self) -> list[tuple]:
+        """Messages since the last poll (main thread)."""
+        messages = []
+        while True:
+            try:
+                messages.append(self._messages.get_nowait())
+            except queue.Empty:
+                return messages
+
+    def _tick(self, stage: str, done: int, total: int) -> None:
+        if self._stop.is_set():
+            raise Cancelled
+        self._messages.put(("progress", Progress(stage, done, total, self.progress.started)))
+
+    def _run(self) -> None:
+        try:
+            self._tick("form_factors", 0, 1)
+            result = core_bake.bake(self.prepared.exported.scene, self.prepared.settings, run=core_bake.run_here,
+                                    progress=self._tick, cache=self.prepared.cache)
+            if self._stop.is_set():
+                raise Cancelled
+            self._messages.put(("done", result))
+        except Cancelled:
+            self._messages.put(("cancelled", None))
+        except GoralError as error:
+            self._messages.put(("error", str(error)))
+        except Exception as error:                                  # a bug: summary in the UI, trace in the console
+            self._messages.put(("crash", (f"{type(error).__name__}: {error}", traceback.format_exc())))
+
+
+# The bake running now (one at a time), and the last one that finished: Render View and
+# Re-solve use what it keeps (geometry, form factors, node light).
+running: BakeJob | None = None
+last: BakeJob | None = None

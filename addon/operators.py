@@ -1,0 +1,246 @@
+"""Goral's operators: Bake (modal from the UI, synchronous from scripts), Cancel, Render
+View and Clear. They stay thin: the work is in job.py, export.py and writeback.py."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy.props import StringProperty
+
+from ..core import images, render
+from ..core.errors import GoralError
+from . import job
+from .headless import view_settings
+from .lights import export_camera
+from .writeback import IRRADIANCE, RADIANCE
+
+RENDER_IMAGE = "Goral Render"
+# How often the modal bake looks at its worker (seconds): what the UI waits at most.
+POLL_SECONDS = 0.1
+
+
+class GORAL_OT_bake(bpy.types.Operator):
+    """Bake diffuse light into the Goral colour attribute of every mesh, by radiosity"""
+
+    bl_idname = "goral.bake"
+    bl_label = "Bake Radiosity"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        """Synchronous: for scripts and batch runs (a failure raises RuntimeError with its message)."""
+        prepared = _prepare(self, context)
+        if prepared is None:
+            return {"CANCELLED"}
+        work = job.BakeJob(prepared)
+        work._run()                     # the same code path as the worker thread, here
+        return _finish(self, context, work, work.poll())
+
+    def invoke(self, context, event):
+        if not start(self, context):
+            return {"CANCELLED"}
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        work = job.running
+        if work is None:
+            return {"CANCELLED"}
+        if event.type == "ESC":
+            work.cancel()
+            work.wait(timeout=5.0)
+            return _finish(self, context, work, work.poll())
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        messages = work.poll()
+        if any(kind != "progress" for kind, _ in messages):
+            return _finish(self, context, work, messages)
+        for _, progress in messages:
+            work.progress = progress
+        _status(context, work.progress.text())
+        _redraw(context)
+        return {"RUNNING_MODAL"}
+
+
+class GORAL_OT_cancel(bpy.types.Operator):
+    """Stop the running bake; nothing in the scene changes"""
+
+    bl_idname = "goral.cancel"
+    bl_label = "Cancel Bake"
+
+    def execute(self, context):
+        if job.running is None:
+            self.report({"WARNING"}, "no bake is running")
+            return {"CANCELLED"}
+        job.running.cancel()
+        return {"FINISHED"}
+
+
+class GORAL_OT_render_view(bpy.types.Operator):
+    """Render the scene camera with the last bake's light into the "Goral Render" image"""
+
+    bl_idname = "goral.render_view"
+    bl_label = "Render View"
+
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH", default="",
+                             description="Also save the image here: .exr (linear) or .png (view transform)")
+
+    @classmethod
+    def poll(cls, context):
+        return job.last is not None and job.last.result is not None
+
+    def execute(self, context):
+        work = job.last
+        scene = context.scene
+        try:
+            camera = export_camera(scene, context.evaluated_depsgraph_get())
+            view = view_settings(scene)
+            path = Path(bpy.path.abspath(self.filepath)) if self.filepath else None
+            if path is not None and path.suffix.lower() not in {".exr", ".png"}:
+                raise GoralError(f"{path}: save the render as .exr (linear) or .png (view transform)")
+            if path is not None and path.suffix.lower() == ".png":
+                images.check_display(view["view"], view["look"], view["display"])
+            result = work.result
+            clock = time.perf_counter()
+            image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky, camera,
+                                  aa=work.prepared.aa, direct=result.pixel_direct())
+        except GoralError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        shown = _image_datablock(image)
+        for area in context.screen.areas if context.screen else ():
+            if area.type == "IMAGE_EDITOR":
+                area.spaces.active.image = shown
+        if path is not None:
+            if path.suffix.lower() == ".exr":
+                images.write_exr(path, image, half=False)
+            else:
+                images.write_png(path, image, **view)
+        self.report({"INFO"}, f"rendered {image.shape[1]}×{image.shape[0]} in {time.perf_counter() - clock:.1f} s"
+                              + (f", saved {path}" if path else ""))
+        return {"FINISHED"}
+
+
+class GORAL_OT_clear(bpy.types.Operator):
+    """Remove Goral's colour attributes and render image; your own colour attributes stay"""
+
+    bl_idname = "goral.clear"
+    bl_label = "Clear Bake"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        cleared = 0
+        for mesh in bpy.data.meshes:
+            if mesh.library is not None:
+                continue
+            for name in (RADIANCE, IRRADIANCE):
+                attribute = mesh.color_attributes.get(name)
+                if attribute is not None:
+                    mesh.color_attributes.remove(attribute)
+                    cleared += name == RADIANCE
+        image = bpy.data.images.get(RENDER_IMAGE)
+        if image is not None:
+            bpy.data.images.remove(image)
+        job.last = None
+        self.report({"INFO"}, f"cleared the bake from {cleared} meshes")
+        return {"FINISHED"}
+
+
+def start(operator, context) -> bool:
+    """The modal bake's start: the scene read, the worker thread started, a timer to poll it."""
+    prepared = _prepare(operator, context)
+    if prepared is None:
+        return False
+    job.running = job.BakeJob(prepared).start()
+    operator._timer = context.window_manager.event_timer_add(POLL_SECONDS, window=context.window)
+    _status(context, job.running.progress.text())
+    return True
+
+
+def _prepare(operator, context) -> job.Prepared | None:
+    """The scene read for a bake, or None with the reason reported."""
+    if job.running is not None and job.running.running:
+        operator.report({"ERROR"}, "a bake is already running: wait for it, or cancel it (Esc)")
+        return None
+    try:
+        return job.prepare(context)
+    except GoralError as error:
+        operator.report({"ERROR"}, str(error))
+        return None
+
+
+def _finish(operator, context, work: job.BakeJob, messages: list) -> set:
+    """Ends a bake on the main thread: colours applied on success, nothing touched otherwise."""
+    if getattr(operator, "_timer", None) is not None:
+        context.window_manager.event_timer_remove(operator._timer)
+        operator._timer = None
+    if job.running is work:
+        job.running = None
+    _status(context, None)
+    outcome = next(((kind, value) for kind, value in messages if kind != "progress"), ("cancelled", None))
+    kind, value = outcome
+    if kind == "cancelled":
+        operator.report({"WARNING"}, "bake cancelled: nothing in the scene was changed")
+        return {"CANCELLED"}
+    if kind == "error":
+        operator.report({"ERROR"}, value)
+        return {"CANCELLED"}
+    if kind == "crash":
+        summary, trace = value
+        print(trace)                                         # the system console keeps the traceback
+        operator.report({"ERROR"}, f"internal error, details in the system console: {summary}")
+        return {"CANCELLED"}
+    work.result = value
+    count, warnings = job.apply(work.prepared, value)
+    for message in warnings:
+        operator.report({"WARNING"}, message)
+    job.last = work
+    if context.scene.goral.show_colours:
+        _show_attribute_colours(context)
+    seconds = time.perf_counter() - work.progress.started
+    operator.report({"INFO"}, f"baked {len(value.patches)} patches into {count} objects in {seconds:.1f} s")
+    return {"FINISHED"}
+
+
+def _image_datablock(image: np.ndarray) -> bpy.types.Image:
+    """The "Goral Render" image, (re)made at the render's size, linear float."""
+    height, width, _ = image.shape
+    shown = bpy.data.images.get(RENDER_IMAGE)
+    if shown is not None and tuple(shown.size) != (width, height):
+        bpy.data.images.remove(shown)
+        shown = None
+    if shown is None:
+        shown = bpy.data.images.new(RENDER_IMAGE, width, height, alpha=True, float_buffer=True)
+    rgba = np.ones((height, width, 4), np.float32)
+    rgba[..., :3] = image[::-1]                           # Blender keeps the bottom row first
+    shown.pixels.foreach_set(rgba.ravel())
+    shown.update()
+    return shown
+
+
+def _show_attribute_colours(context) -> None:
+    for window in context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                shading = area.spaces.active.shading
+                if shading.type == "SOLID":
+                    shading.color_type = "VERTEX"
+
+
+def _status(context, text: str | None) -> None:
+    workspace = getattr(context, "workspace", None)
+    if workspace is not None:
+        workspace.status_text_set(text)
+
+
+def _redraw(context) -> None:
+    for window in context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type in {"PROPERTIES", "VIEW_3D"}:
+                area.tag_redraw()
+
+
+classes = (GORAL_OT_bake, GORAL_OT_cancel, GORAL_OT_render_view, GORAL_OT_clear)
+register, unregister = bpy.utils.register_classes_factory(classes)

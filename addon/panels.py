@@ -1,0 +1,57 @@
+"""The Radiosity panel in Properties → Render: it lays out settings and calls operators."""
+
+from __future__ import annotations
+
+import bpy
+
+from . import job
+
+
+class GORAL_PT_radiosity(bpy.types.Panel):
+    bl_label = "Radiosity"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.goral
+        work = job.running
+        if work is not None:
+            row = layout.row(align=True)
+            row.progress(factor=work.progress.fraction, type="BAR", text=work.progress.text())
+            row.operator("goral.cancel", text="", icon="CANCEL")
+        else:
+            row = layout.row(align=True)
+            row.scale_y = 1.5
+            row.operator("goral.bake", icon="RENDER_STILL")
+        column = layout.column()
+        column.enabled = work is None
+        column.prop(settings, "quality")
+        column.prop(settings, "patch_size")
+        column.prop(settings, "selected_only")
+
+
+class GORAL_PT_radiosity_output(bpy.types.Panel):
+    bl_label = "Output"
+    bl_parent_id = "GORAL_PT_radiosity"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.goral
+        layout.prop(settings, "show_colours")
+        layout.prop(settings, "use_cache")
+        row = layout.row(align=True)
+        row.operator("goral.render_view", icon="IMAGE")
+        row.operator("goral.clear", icon="TRASH")
+
+
+classes = (GORAL_PT_radiosity, GORAL_PT_radiosity_output)
+register, unregister = bpy.utils.register_classes_factory(classes)

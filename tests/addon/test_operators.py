@@ -1,0 +1,161 @@
+"""Goral's operators as a script and the UI call them (bpy.ops, and the modal bake driven
+by synthetic TIMER and ESC events, since timers do not fire in the bpy module)."""
+
+import shutil
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import bpy
+import numpy as np
+import pytest
+
+import goral
+from goral.addon import job, operators
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scenes"))
+import blends  # noqa: E402
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    goral.register()
+    yield
+    goral.unregister()
+
+
+@pytest.fixture
+def cornell(tmp_path):
+    """The sample Cornell box, opened from a copy, at the Draft preset."""
+    path = tmp_path / "cornell_box.blend"
+    shutil.copy(blends.SAMPLES / "cornell_box.blend", path)
+    bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
+    bpy.context.scene.goral.quality = "DRAFT"
+    return bpy.context.scene
+
+
+class FakeOperator(SimpleNamespace):
+    """Stands in for the operator instance Blender would make: collects its reports."""
+
+    def __init__(self):
+        super().__init__(reports=[], _timer=None)
+
+    def report(self, kinds, message):
+        self.reports.append((set(kinds), message))
+
+
+def attributes(scene) -> dict:
+    """Every colour attribute of every mesh, as bytes: to compare scenes exactly."""
+    found = {}
+    for obj in scene.objects:
+        if obj.type == "MESH":
+            for attribute in obj.data.color_attributes:
+                values = np.empty(len(attribute.data) * 4, np.float32)
+                attribute.data.foreach_get("color", values)
+                found[(obj.name, attribute.name)] = values.tobytes()
+            found[(obj.name, "positions")] = np.array([v.co[:] for v in obj.data.vertices]).tobytes()
+    return found
+
+
+def run_modal(operator, context, until: float = 300.0, escape_after_progress: bool = False) -> set:
+    """Polls the modal bake as Blender's timer would, until it ends."""
+    deadline = time.perf_counter() + until
+    while time.perf_counter() < deadline:
+        if escape_after_progress and job.running is not None and job.running.progress.stage == "form_factors" \
+                and job.running.progress.done > 0:
+            return operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="ESC"))
+        outcome = operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="TIMER"))
+        if outcome != {"RUNNING_MODAL"}:
+            return outcome
+        time.sleep(0.02)
+    raise AssertionError("the modal bake did not end")
+
+
+def test_a_script_bakes_synchronously_and_every_mesh_gets_its_colours(cornell):
+    assert bpy.ops.goral.bake() == {"FINISHED"}
+    for obj in cornell.objects:
+        if obj.type == "MESH":
+            colours = obj.data.color_attributes["Goral"]
+            assert obj.data.color_attributes.active_color.name == "Goral"
+            values = np.empty(len(colours.data) * 4, np.float32)
+            colours.data.foreach_get("color", values)
+            assert values.reshape(-1, 4)[:, :3].max() > 0, obj.name
+
+
+def test_a_scene_that_cannot_be_baked_raises_with_the_cli_s_message():
+    blends.empty_scene()
+    with pytest.raises(RuntimeError, match="has no mesh enabled for render"):
+        bpy.ops.goral.bake()
+
+
+def test_the_modal_bake_runs_off_the_main_thread_and_applies_its_colours(cornell):
+    operator = FakeOperator()
+    assert operators.start(operator, bpy.context)
+    assert job.running.running or job.running.poll()           # the worker thread took it
+    assert run_modal(operator, bpy.context) == {"FINISHED"}
+    assert job.running is None and job.last is not None
+    assert all("Goral" in obj.data.color_attributes for obj in cornell.objects if obj.type == "MESH")
+    assert any("baked" in message for _, message in operator.reports)
+
+
+def test_escape_mid_bake_leaves_every_mesh_and_attribute_as_it_was(cornell):
+    cornell.goral.quality = "HIGH"                                # long enough to stop in the middle
+    before = attributes(cornell)
+    operator = FakeOperator()
+    assert operators.start(operator, bpy.context)
+    assert run_modal(operator, bpy.context, escape_after_progress=True) == {"CANCELLED"}
+    assert job.running is None
+    assert attributes(cornell) == before
+    assert any("cancelled" in message for _, message in operator.reports)
+
+
+def test_a_second_bake_while_one_runs_is_refused(cornell):
+    cornell.goral.quality = "HIGH"
+    operator = FakeOperator()
+    assert operators.start(operator, bpy.context)
+    try:
+        with pytest.raises(RuntimeError, match="already running"):
+            bpy.ops.goral.bake()
+    finally:
+        run_modal(operator, bpy.context, escape_after_progress=True)
+    assert job.running is None
+
+
+def test_render_view_makes_the_image_and_saves_it(cornell, tmp_path):
+    assert not operators.GORAL_OT_render_view.poll(bpy.context) or job.last is not None
+    bpy.ops.goral.bake()
+    cornell.render.resolution_x = cornell.render.resolution_y = 48
+    cornell.render.resolution_percentage = 100
+    target = tmp_path / "view.exr"
+    assert bpy.ops.goral.render_view(filepath=str(target)) == {"FINISHED"}
+    image = bpy.data.images[operators.RENDER_IMAGE]
+    assert tuple(image.size) == (48, 48) and target.is_file()
+    pixels = np.empty(48 * 48 * 4, np.float32)
+    image.pixels.foreach_get(pixels)
+    assert pixels.reshape(-1, 4)[:, :3].max() > 0
+
+
+def test_clear_removes_goral_s_attributes_and_keeps_the_artist_s(cornell):
+    floor = cornell.objects["Floor"].data
+    floor.color_attributes.new("Artist Paint", "FLOAT_COLOR", "CORNER")
+    bpy.ops.goral.bake()
+    assert bpy.ops.goral.clear() == {"FINISHED"}
+    assert "Artist Paint" in floor.color_attributes
+    assert not any("Goral" in obj.data.color_attributes for obj in cornell.objects if obj.type == "MESH")
+
+
+def test_register_unregister_register_leaves_one_of_everything():
+    goral.unregister()
+    assert not hasattr(bpy.types.Scene, "goral")
+    assert not hasattr(bpy.types, "GORAL_OT_bake") and not hasattr(bpy.types, "GORAL_PT_radiosity")
+    goral.register()
+    assert hasattr(bpy.types.Scene, "goral") and hasattr(bpy.types, "GORAL_OT_bake")
+    assert bpy.ops.goral.bake.poll() is not None
+
+
+def test_a_bake_is_one_undo_step():
+    """This bpy cannot undo (no window: ed.undo never polls), so the undo push is what is
+    checked: Blender pushes one step when an UNDO operator finishes, Bake and Clear included."""
+    assert "UNDO" in operators.GORAL_OT_bake.bl_options and "UNDO" in operators.GORAL_OT_clear.bl_options
+    assert not bpy.ops.ed.undo.poll()
