@@ -11,7 +11,7 @@ STAMP := $(VENV)/.goral-installed
 PIP := $(PY) -m pip --isolated --disable-pip-version-check --no-input --timeout 60 -q
 INDEX := --index-url https://pypi.org/simple
 
-.PHONY: venv test demo bench clean distclean
+.PHONY: venv test demo bench extension clean distclean
 
 venv: $(STAMP)
 
@@ -42,8 +42,14 @@ bench: venv
 	@test -f bench/run.py || { echo "make: bench/run.py does not exist yet; benchmarks land with their issue" >&2; exit 1; }
 	$(PY) bench/run.py --out out/bench
 
+# The Blender extension: dist/goral-<version>-<platform>.zip for each platform (or those
+# in PLATFORMS), with the wheels of packaging/wheels.lock fetched from PyPI.
+PLATFORMS ?= linux-x64 windows-x64 macos-arm64 macos-x64
+extension: venv
+	$(PY) packaging/extension.py --platforms $(PLATFORMS)
+
 clean:
-	rm -rf out build .pytest_cache *.egg-info
+	rm -rf out build dist .pytest_cache *.egg-info
 	find . \( -path ./.venv -o -path ./.git \) -prune -o -type d \( -name __pycache__ -o -name .pytest_cache \) -prune -exec rm -rf {} +
 
 distclean: clean

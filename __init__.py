@@ -19,6 +19,7 @@ def unregister() -> None:
     from . import addon
 
     addon.unregister()
+    _forget_goral_name()
 
 
 def _importable_as_goral() -> None:
@@ -46,4 +47,21 @@ def _importable_as_goral() -> None:
             return importlib.util.spec_from_file_location(
                 "goral", folder / "__init__.py", submodule_search_locations=[str(folder)])
 
-    sys.meta_path.append(GoralFinder())
+    finder = GoralFinder()
+    finder.goral_folder = folder
+    sys.meta_path.append(finder)
+
+
+def _forget_goral_name() -> None:
+    """Undo ``_importable_as_goral``: its finder off ``sys.meta_path``, and the modules it
+    loaded under the name ``goral`` out of ``sys.modules`` (a disabled or removed
+    extension leaves nothing behind, and a newer one installed after loads afresh)."""
+    import sys
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parent
+    sys.meta_path[:] = [f for f in sys.meta_path if getattr(f, "goral_folder", None) != folder]
+    for name in [n for n in sys.modules if n == "goral" or n.startswith("goral.")]:
+        module_file = getattr(sys.modules[name], "__file__", None) or ""
+        if __name__ != "goral" and Path(module_file).resolve().is_relative_to(folder):
+            del sys.modules[name]

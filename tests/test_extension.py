@@ -1,0 +1,104 @@
+"""The built extension as an artist installs it: Blender's own Install from Disk into a
+clean user folder, enable, bake a sample scene through the operators, disable, remove.
+
+Each Blender step runs in a child process, as a fresh Blender would. This environment
+already has Goral's dependencies (they are how the tests run), so the child first drops
+the development copy of Goral itself from the import system; the bundled wheels are
+then checked where Blender installs them.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r'''
+import json, os, shutil, sys, tempfile
+sys.meta_path = [f for f in sys.meta_path if "editable" not in getattr(f, "__module__", "")]
+import importlib.util
+assert importlib.util.find_spec("goral") is None, "the development copy is still importable"
+import bpy, addon_utils
+zip_path, scene_path = sys.argv[-2:]
+found = {}
+found["install"] = sorted(bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                                                   enable_on_install=True))
+found["enabled"] = [a.module for a in bpy.context.preferences.addons if a.module.endswith(".goral")]
+bpy.ops.wm.open_mainfile(filepath=scene_path, load_ui=False)
+bpy.context.scene.goral.quality = "DRAFT"
+found["bake"] = sorted(bpy.ops.goral.bake())
+found["coloured"] = sorted(o.name for o in bpy.context.scene.objects
+                           if o.type == "MESH" and "Goral" in o.data.color_attributes)
+repo = next(r for r in bpy.context.preferences.extensions.repos if r.module == "user_default")
+site = os.path.join(os.path.dirname(repo.directory), ".local", "lib",
+                    "python{}.{}".format(*sys.version_info[:2]), "site-packages")
+found["wheels"] = sorted(name.removesuffix(".py") for name in os.listdir(site)
+                         if not name.endswith((".dist-info", ".libs")))
+bpy.ops.preferences.addon_disable(module=found["enabled"][0])
+found["uninstall"] = sorted(bpy.ops.extensions.package_uninstall(repo_index=list(
+    bpy.context.preferences.extensions.repos).index(repo), pkg_id="goral"))
+found["left"] = {
+    "scene_property": hasattr(bpy.types.Scene, "goral"),
+    "classes": [name for name in dir(bpy.types) if name.startswith("GORAL_")],
+    "addons": [a.module for a in bpy.context.preferences.addons if "goral" in a.module],
+    "handlers": [f.__module__ for hs in (bpy.app.handlers.depsgraph_update_post, bpy.app.handlers.load_post)
+                 for f in hs if "goral" in getattr(f, "__module__", "")],
+    "finders": [repr(f) for f in sys.meta_path if "goral" in repr(f).lower()],
+    "files": os.path.exists(os.path.join(repo.directory, "goral")),
+}
+import multiprocessing
+found["left"]["processes"] = len(multiprocessing.active_children())
+print("RESULT " + json.dumps(found))
+'''
+
+
+@pytest.fixture(scope="module")
+def extension_zip() -> Path:
+    """The Linux package, built as `make extension PLATFORMS=linux-x64` builds it."""
+    done = subprocess.run([sys.executable, str(ROOT / "packaging" / "extension.py"), "--platforms", "linux-x64"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=1200)
+    assert done.returncode == 0, done.stdout + done.stderr
+    found = sorted((ROOT / "dist").glob("goral-*-linux_x64.zip"))
+    assert found, done.stdout
+    return found[-1]
+
+
+def test_the_built_zip_holds_the_extension_s_code_and_wheels_only(extension_zip):
+    import zipfile
+
+    names = zipfile.ZipFile(extension_zip).namelist()
+    assert "blender_manifest.toml" in names and "addon/operators.py" in names and "core/bake.py" in names
+    assert not [n for n in names if n.split("/")[0] in {"tests", "bench", "docs", "sample_scenes", "out",
+                                                         "packaging", ".venv", ".git", "build", "dist"}]
+    wheels = [n for n in names if n.startswith("wheels/")]
+    for name in ("embreex", "dask", "distributed", "cryptography", "numba", "scipy"):
+        for python in ("cp311", "cp313"):
+            assert any(n.startswith(f"wheels/{name}-") and (python in n or "py3-none" in n or "abi3" in n)
+                       for n in wheels), (name, python)
+    assert not [n for n in wheels if n.startswith(("wheels/numpy-", "wheels/OpenImageIO-"))]  # Blender's own
+
+
+def test_install_from_disk_enable_bake_disable_remove_leaves_nothing(extension_zip, tmp_path):
+    import shutil
+
+    scene = tmp_path / "cornell_box.blend"
+    shutil.copy(ROOT / "sample_scenes" / "cornell_box.blend", scene)
+    user = tmp_path / "user"
+    user.mkdir()
+    env = {**__import__("os").environ, "BLENDER_USER_RESOURCES": str(user)}
+    done = subprocess.run([sys.executable, "-P", "-c", CHILD, str(extension_zip), str(scene)], capture_output=True,
+                          text=True, cwd=tmp_path, env=env, timeout=600)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    assert done.returncode == 0 and lines, done.stdout[-3000:] + done.stderr[-3000:]
+    found = json.loads(lines[-1][len("RESULT "):])
+    assert found["install"] == ["FINISHED"] and found["enabled"] == ["bl_ext.user_default.goral"]
+    assert found["bake"] == ["FINISHED"]
+    assert set(found["coloured"]) >= {"Floor", "Ceiling", "Tall Block", "Short Block"}
+    for module in ("embreex", "dask", "distributed", "cryptography", "numba", "scipy", "threadpoolctl"):
+        assert module in found["wheels"], module                       # what Blender installed
+    assert found["uninstall"] == ["FINISHED"]
+    assert found["left"] == {"scene_property": False, "classes": [], "addons": [], "handlers": [], "finders": [],
+                             "files": False, "processes": 0}
