@@ -118,10 +118,12 @@ class BakeJob:
     job boundary: jobs already running finish, no later one starts.
     """
 
-    def __init__(self, prepared: Prepared):
+    def __init__(self, prepared: Prepared, reuse: core_bake.Bake | None = None):
         self.prepared = prepared
+        self.reuse = reuse
         self.progress = Progress()
         self.result: core_bake.Bake | None = None
+        self.scene_name = ""
         self._messages: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="goral-bake", daemon=True)
@@ -160,7 +162,7 @@ class BakeJob:
         try:
             self._tick("form_factors", 0, 1)
             result = core_bake.bake(self.prepared.exported.scene, self.prepared.settings, run=core_bake.run_here,
-                                    progress=self._tick, cache=self.prepared.cache)
+                                    progress=self._tick, cache=self.prepared.cache, reuse=self.reuse)
             if self._stop.is_set():
                 raise Cancelled
             self._messages.put(("done", result))
@@ -176,3 +178,30 @@ class BakeJob:
 # Re-solve use what it keeps (geometry, form factors, node light).
 running: BakeJob | None = None
 last: BakeJob | None = None
+# Whether materials, lights or the world changed since ``last`` (Re-solve lights up).
+edited = False
+
+
+def reusable(scene: bpy.types.Scene) -> core_bake.Bake | None:
+    """The last bake's result, if it was of this scene: a re-solve keeps its form factors
+    when the geometry is the same (the engine checks that itself)."""
+    if last is None or last.result is None or last.scene_name != scene.name:
+        return None
+    return last.result
+
+
+@bpy.app.handlers.persistent
+def notice_edits(scene, depsgraph) -> None:
+    """Depsgraph handler: the panel's pre-flight looks again, and the bake is marked stale
+    when shading changes (it never re-bakes by itself)."""
+    global edited
+    from . import preflight
+
+    preflight.forget()
+    if last is None or edited:
+        return
+    for update in depsgraph.updates:
+        if isinstance(update.id, (bpy.types.Material, bpy.types.Light, bpy.types.World, bpy.types.NodeTree)) \
+                or (isinstance(update.id, bpy.types.Object) and update.id.type == "LIGHT"):
+            edited = True
+            return

@@ -64,6 +64,34 @@ class GORAL_OT_bake(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
 
+class GORAL_OT_resolve(bpy.types.Operator):
+    """Solve again after colour, emission or light edits, keeping the last bake's form factors"""
+
+    bl_idname = "goral.resolve"
+    bl_label = "Re-solve"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return job.reusable(context.scene) is not None
+
+    def execute(self, context):
+        prepared = _prepare(self, context)
+        if prepared is None:
+            return {"CANCELLED"}
+        work = job.BakeJob(prepared, reuse=job.reusable(context.scene))
+        work._run()
+        return _finish(self, context, work, work.poll())
+
+    def invoke(self, context, event):
+        if not start(self, context, reuse=job.reusable(context.scene)):
+            return {"CANCELLED"}
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    modal = GORAL_OT_bake.modal
+
+
 class GORAL_OT_cancel(bpy.types.Operator):
     """Stop the running bake; nothing in the scene changes"""
 
@@ -148,12 +176,12 @@ class GORAL_OT_clear(bpy.types.Operator):
         return {"FINISHED"}
 
 
-def start(operator, context) -> bool:
+def start(operator, context, reuse=None) -> bool:
     """The modal bake's start: the scene read, the worker thread started, a timer to poll it."""
     prepared = _prepare(operator, context)
     if prepared is None:
         return False
-    job.running = job.BakeJob(prepared).start()
+    job.running = job.BakeJob(prepared, reuse).start()
     operator._timer = context.window_manager.event_timer_add(POLL_SECONDS, window=context.window)
     _status(context, job.running.progress.text())
     return True
@@ -193,14 +221,16 @@ def _finish(operator, context, work: job.BakeJob, messages: list) -> set:
         operator.report({"ERROR"}, f"internal error, details in the system console: {summary}")
         return {"CANCELLED"}
     work.result = value
+    work.scene_name = context.scene.name
     count, warnings = job.apply(work.prepared, value)
     for message in warnings:
         operator.report({"WARNING"}, message)
-    job.last = work
+    job.last, job.edited = work, False
     if context.scene.goral.show_colours:
         _show_attribute_colours(context)
     seconds = time.perf_counter() - work.progress.started
-    operator.report({"INFO"}, f"baked {len(value.patches)} patches into {count} objects in {seconds:.1f} s")
+    reused = " (form factors kept)" if value.cache_status == "reused" else ""
+    operator.report({"INFO"}, f"baked {len(value.patches)} patches into {count} objects in {seconds:.1f} s{reused}")
     return {"FINISHED"}
 
 
@@ -242,5 +272,17 @@ def _redraw(context) -> None:
                 area.tag_redraw()
 
 
-classes = (GORAL_OT_bake, GORAL_OT_cancel, GORAL_OT_render_view, GORAL_OT_clear)
-register, unregister = bpy.utils.register_classes_factory(classes)
+classes = (GORAL_OT_bake, GORAL_OT_resolve, GORAL_OT_cancel, GORAL_OT_render_view, GORAL_OT_clear)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
+def register() -> None:
+    _register_classes()
+    bpy.app.handlers.depsgraph_update_post.append(job.notice_edits)
+
+
+def unregister() -> None:
+    handlers = bpy.app.handlers.depsgraph_update_post
+    while job.notice_edits in handlers:
+        handlers.remove(job.notice_edits)
+    _unregister_classes()

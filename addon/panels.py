@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import job
+from . import job, preflight
 
 
 class GORAL_PT_radiosity(bpy.types.Panel):
@@ -27,11 +27,25 @@ class GORAL_PT_radiosity(bpy.types.Panel):
             row = layout.row(align=True)
             row.scale_y = 1.5
             row.operator("goral.bake", icon="RENDER_STILL")
+            if job.reusable(context.scene) is not None:
+                resolve = row.row(align=True)
+                resolve.alert = job.edited                # lights up after colour or light edits
+                resolve.operator("goral.resolve", icon="FILE_REFRESH")
         column = layout.column()
         column.enabled = work is None
         column.prop(settings, "quality")
         column.prop(settings, "patch_size")
         column.prop(settings, "selected_only")
+        if work is None:
+            found = preflight.check(context)
+            box = layout.box()
+            box.label(text=f"About {found.patches:,} patches, {_size(found.memory)} ({found.method})", icon="INFO")
+            for level, message in found.problems:
+                box.label(text=message, icon="ERROR" if level == "ERROR" else "INFO")
+
+
+def _size(size: int) -> str:
+    return f"{size / 2 ** 30:.1f} GiB" if size >= 2 ** 30 else f"{size / 2 ** 20:.0f} MiB"
 
 
 class GORAL_PT_radiosity_output(bpy.types.Panel):

@@ -159,3 +159,77 @@ def test_a_bake_is_one_undo_step():
     checked: Blender pushes one step when an UNDO operator finishes, Bake and Clear included."""
     assert "UNDO" in operators.GORAL_OT_bake.bl_options and "UNDO" in operators.GORAL_OT_clear.bl_options
     assert not bpy.ops.ed.undo.poll()
+
+
+def test_re_solve_after_a_colour_edit_keeps_the_form_factors_and_recolours(cornell):
+    bpy.ops.goral.bake()
+    floor_before = attributes(cornell)[("Floor", "Goral")]
+    job.notice_edits(cornell, SimpleNamespace(updates=[SimpleNamespace(id=bpy.data.materials["White"])]))
+    assert job.edited                                     # the handler noticed (it never re-bakes)
+    before = job.last.result
+    bpy.data.materials["White"].node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (
+        0.2, 0.2, 0.2, 1.0)
+    assert bpy.ops.goral.resolve() == {"FINISHED"}
+    assert job.last.result.cache_status == "reused" and job.last.result.matrix is not None
+    assert len(job.last.result.patches) == len(before.patches) and not job.edited
+    after = np.frombuffer(attributes(cornell)[("Floor", "Goral")], np.float32).reshape(-1, 4)[:, :3]
+    earlier = np.frombuffer(floor_before, np.float32).reshape(-1, 4)[:, :3]
+    assert after.mean() < 0.5 * earlier.mean()             # the floor's base colour 0.725 → 0.2
+
+
+def test_the_edit_handler_is_registered_once_and_removed_with_the_add_on():
+    handlers = bpy.app.handlers.depsgraph_update_post
+    assert handlers.count(job.notice_edits) == 1
+    goral.unregister()
+    assert job.notice_edits not in handlers
+    goral.register()
+    assert handlers.count(job.notice_edits) == 1
+
+
+def test_blender_s_command_line_runs_goral_s_with_its_flags_and_exit_codes(tmp_path):
+    """`blender -b --command goral bake …` calls commands.execute with what follows the
+    command id; no Blender binary exists here, so the registered handler is called as
+    Blender would call it."""
+    from goral.addon import commands
+
+    assert commands._handle is not None                      # registered with the add-on
+    scene = tmp_path / "cornell_box.blend"
+    shutil.copy(blends.SAMPLES / "cornell_box.blend", scene)
+    out = tmp_path / "baked.blend"
+    assert commands.execute(["bake", str(scene), "-o", str(out), "--quality", "draft", "--quiet"]) == 0
+    assert out.is_file()
+    assert commands.execute(["bake", str(tmp_path / "missing.blend")]) == 2      # the CLI's usage error
+
+
+def test_the_pre_flight_names_each_problem_with_what_to_do(cornell):
+    from goral.addon import preflight
+
+    found = preflight.check(bpy.context)
+    assert found.problems == () and found.patches > 0 and found.memory > 0
+    cornell.objects["Tall Block"].hide_render = True
+    for light in [o for o in cornell.objects if o.type == "MESH"]:
+        for slot in light.material_slots:
+            slot.material.node_tree.nodes["Principled BSDF"].inputs["Emission Strength"].default_value = 0.0
+    preflight.forget()
+    messages = [message for _, message in preflight.check(bpy.context).problems]
+    assert any("Tall Block" in m and "Restrict Toggles" in m for m in messages)
+    assert any("nothing lights the scene" in m for m in messages)
+    cornell.goral.patch_size = 1e-4                                    # far past the memory budget
+    assert any(level == "ERROR" and "Patch Size" in m for level, m in preflight.check(bpy.context).problems)
+
+
+def test_the_panel_draws_in_every_state(cornell):
+    """The panel's draw code, on a stand-in layout that accepts any call (no window here)."""
+    from goral.addon import panels
+
+    class Layout:
+        def __getattr__(self, name):
+            return lambda *args, **kwargs: self
+        def __setattr__(self, name, value):
+            pass
+
+    for state in ("idle", "after a bake"):
+        if state == "after a bake":
+            bpy.ops.goral.bake()
+        for panel in (panels.GORAL_PT_radiosity, panels.GORAL_PT_radiosity_output):
+            panel.draw(SimpleNamespace(layout=Layout()), bpy.context)

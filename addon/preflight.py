@@ -1,0 +1,146 @@
+"""What the Radiosity panel says before a bake: an estimate of patches and memory, and the
+scene's problems, each named with what to do. Cheap enough to redraw with: it reads
+object sizes and flags, never the meshes' faces, and is kept until something changes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from ..core import methods
+from ..core.errors import SceneError
+from ..core.formfactors import FormFactorSettings
+from .headless import QUALITY
+
+GEOMETRY = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
+
+
+@dataclass(frozen=True)
+class Preflight:
+    """patches : about how many (both sides of two-sided faces); memory : bytes the bake
+    would take by the method it would use; method : that method; problems : (level,
+    message) with level "ERROR" (the bake would refuse) or "WARNING"."""
+
+    patches: int
+    memory: int
+    method: str
+    problems: tuple
+
+
+_kept: dict = {}
+
+
+def forget() -> None:
+    """Called when the scene changes: the next draw looks again."""
+    _kept.clear()
+
+
+def check(context) -> Preflight:
+    """The estimate and problems of the current scene, at its Radiosity settings (cached)."""
+    scene = context.scene
+    key = (scene.name, scene.goral.quality, round(scene.goral.patch_size, 6), scene.frame_current)
+    if key not in _kept:
+        _kept.clear()
+        _kept[key] = _look(scene)
+    return _kept[key]
+
+
+def _look(scene) -> Preflight:
+    problems = []
+    objects = [o for o in scene.objects if o.type in GEOMETRY]
+    rendered = [o for o in objects if not o.hide_render]
+    hidden = sorted(o.name for o in objects if o.hide_render and o.visible_get())
+    if hidden:
+        problems.append(("WARNING", f"shown in the viewport but disabled in renders, so not baked: "
+                                    f"{', '.join(hidden[:5])}{' …' if len(hidden) > 5 else ''} "
+                                    "(enable them in Outliner → Restrict Toggles → Render)"))
+    linked = sorted(o.name for o in rendered if o.type == "MESH" and o.data.library is not None)
+    if linked:
+        problems.append(("ERROR", f"library-linked meshes cannot take colours: {', '.join(linked)} "
+                                  "(Object → Relations → Make Local)"))
+    missing = sorted(image.name for image in bpy.data.images if image.source == "FILE" and image.users
+                     and not image.packed_file and not _exists(image))
+    if missing:
+        problems.append(("WARNING", f"image files not found, baked with the base colour instead: "
+                                    f"{', '.join(missing)} (File → External Data → Find Missing Files)"))
+    if not rendered:
+        problems.append(("ERROR", "nothing to bake: add a mesh, or enable the hidden ones for render"))
+    if not _lit(scene, rendered):
+        problems.append(("ERROR", "nothing lights the scene: add a light, an emissive material or a "
+                                  "world colour"))
+    patches = _patches(scene, rendered)
+    preset = QUALITY[scene.goral.quality.lower()]
+    settings = FormFactorSettings(samples=preset["samples"], rays=preset["rays"])
+    try:
+        plan = methods.plan("auto", max(patches, 1), settings, gather_rays=preset["gather"])
+        memory, method = plan.bytes, plan.method
+    except SceneError as error:
+        memory, method = methods.estimate("sparse", patches, settings, preset["gather"]), "sparse"
+        problems.append(("ERROR", f"{error} (raise Patch Size or lower the Quality)"))
+    return Preflight(patches, memory, method, tuple(problems))
+
+
+def _patches(scene, objects) -> int:
+    """Patches from each object's bounding-box surface (an upper bound for boxes, close for
+    rooms) and the patch size the bake would use."""
+    areas, corners = [], []
+    for obj in objects:
+        box = np.array([obj.matrix_world @ _vector(c) for c in obj.bound_box])
+        corners.append(box)
+        size = np.ptp(box, axis=0)
+        areas.append(2 * (size[0] * size[1] + size[1] * size[2] + size[0] * size[2]))
+    if not corners:
+        return 0
+    everything = np.concatenate(corners)
+    if scene.goral.patch_size > 0:
+        patch = scene.goral.patch_size
+    else:
+        patch = float(np.linalg.norm(np.ptp(everything, axis=0))) * QUALITY[scene.goral.quality.lower()]["patch_fraction"]
+    return int(math.ceil(2 * sum(areas) / max(patch * patch, 1e-12)))
+
+
+def _lit(scene, objects) -> bool:
+    if any(o.type == "LIGHT" and not o.hide_render and o.data.energy > 0 for o in scene.objects):
+        return True
+    world = scene.world
+    if world is not None and world.node_tree is not None:
+        background = world.node_tree.nodes.get("Background")
+        if background is None or background.inputs["Strength"].is_linked or background.inputs["Color"].is_linked:
+            return True
+        colour = background.inputs["Color"].default_value
+        if background.inputs["Strength"].default_value > 0 and max(colour[:3]) > 0:
+            return True
+    for obj in objects:
+        for slot in obj.material_slots:
+            if slot.material is not None and _emits(slot.material):
+                return True
+    return False
+
+
+def _emits(material) -> bool:
+    tree = material.node_tree
+    if tree is None:
+        return False
+    for node in tree.nodes:
+        if node.bl_idname == "ShaderNodeEmission":
+            return True
+        if node.bl_idname == "ShaderNodeBsdfPrincipled":
+            strength = node.inputs["Emission Strength"]
+            if strength.is_linked or strength.default_value > 0:
+                return True
+    return False
+
+
+def _exists(image) -> bool:
+    import os
+
+    return os.path.exists(bpy.path.abspath(image.filepath, library=image.library))
+
+
+def _vector(corner):
+    from mathutils import Vector
+
+    return Vector(corner)
