@@ -128,7 +128,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     _stage_done(progress, "export")
 
     cache = FormFactorCache(options.cache) if options.use_cache else None
-    with _runner(options) as run:
+    with runner(options) as run:
         result = core_bake.bake(exported.scene, settings, run=run, progress=progress, cache=cache,
                                 announce=getattr(progress, "note", None))
         seconds["form_factors"] = result.seconds["form_factors"] if result.cache_status != "hit" else 0.0
@@ -159,7 +159,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     return report
 
 
-def _runner(options: BakeOptions):
+def runner(options: BakeOptions):
     """Where jobs run: here (--workers 0), a local farm on demand, or the given scheduler."""
     if options.workers == 0 and options.scheduler is None:
         return contextlib.nullcontext(core_bake.run_here)

@@ -22,7 +22,8 @@ from ..core import bake as core_bake
 from ..core.cache import FormFactorCache
 from ..core.errors import GoralError
 from .export import Export, export_scene
-from .headless import BakeOptions, bake_settings
+from . import preferences
+from .headless import BakeOptions, bake_settings, runner
 from .writeback import write_back
 
 # The stages a bake reports, in order, with their share of a typical bake's time (for
@@ -41,12 +42,14 @@ class Prepared:
     """Everything a bake needs, read from Blender on the main thread.
 
     exported : the scene as arrays and the objects colours go back to
+    options : what was asked (the CLI's options: the farm among them)
     settings : the engine's settings; aa : render samples per pixel side
     receivers : names of the objects that get colours (None: all)
     cache : the form-factor cache to use (None: none)
     """
 
     exported: Export
+    options: BakeOptions
     settings: core_bake.BakeSettings
     aa: int
     receivers: set | None = None
@@ -54,34 +57,41 @@ class Prepared:
 
 
 def options_of(scene: bpy.types.Scene) -> BakeOptions:
-    """The CLI's options for what the Radiosity panel (``Scene.goral``) asks."""
+    """The CLI's options for what the Radiosity panel (``Scene.goral``) and the add-on's
+    preferences (the farm) ask."""
     goral = scene.goral
     patch = goral.patch_size * scene.unit_settings.scale_length if goral.patch_size > 0 else None
     return BakeOptions(input=Path(bpy.data.filepath or "untitled.blend"), quality=goral.quality.lower(),
-                       patch_size=patch, workers=0, use_cache=goral.use_cache)
+                       patch_size=patch, use_cache=goral.use_cache, **preferences.farm_options())
 
 
 def prepare(context: bpy.types.Context) -> Prepared:
     """Reads the scene to bake (main thread). Raises GoralError for a scene that cannot be baked."""
     scene = context.scene
+    options = options_of(scene)                     # first: a farm that cannot be used stops here
     exported = export_scene(scene, context.evaluated_depsgraph_get())
-    options = options_of(scene)
     settings, aa = bake_settings(options, exported.scene, scene.unit_settings.scale_length)
     receivers = None
     if scene.goral.selected_only:
         receivers = {obj.name for obj in context.selected_objects}
         if not receivers:
             raise GoralError("nothing is selected: select the objects to bake, or untick Selected Only")
-    return Prepared(exported, settings, aa, receivers, FormFactorCache(None) if options.use_cache else None)
+    cache = FormFactorCache(**preferences.cache_options()) if options.use_cache else None
+    return Prepared(exported, options, settings, aa, receivers, cache)
 
 
 def apply(prepared: Prepared, result: core_bake.Bake) -> tuple[int, list[str]]:
     """Writes the colours back (main thread); returns how many objects got them, and warnings."""
     warnings = list(prepared.exported.warnings) + list(result.warnings)
+    return write_back(receiving(prepared), result.corner_radiance, result.corner_irradiance, warnings), warnings
+
+
+def receiving(prepared: Prepared) -> list:
+    """The exported objects that get colours: all, or the selected ones."""
     objects = prepared.exported.objects
-    if prepared.receivers is not None:
-        objects = [o for o in objects if o.original is not None and o.original.name in prepared.receivers]
-    return write_back(objects, result.corner_radiance, result.corner_irradiance, warnings), warnings
+    if prepared.receivers is None:
+        return objects
+    return [o for o in objects if o.original is not None and o.original.name in prepared.receivers]
 
 
 @dataclass
@@ -112,7 +122,8 @@ class Progress:
 class BakeJob:
     """The engine on a prepared scene, in a worker thread.
 
-    Messages come back through ``poll()``: ("progress", Progress), then one of
+    Messages come back through ``poll()``: ("progress", Progress) and ("preview", (what,
+    corner radiance)) for the live preview, then one of
     ("done", Bake), ("cancelled", None), ("error", one-line message) or
     ("crash", (summary, traceback)). ``cancel()`` makes the engine stop at its next
     job boundary: jobs already running finish, no later one starts.
@@ -124,6 +135,7 @@ class BakeJob:
         self.progress = Progress()
         self.result: core_bake.Bake | None = None
         self.scene_name = ""
+        self.preview_saved: dict = {}       # what the live preview changed, to restore
         self._messages: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="goral-bake", daemon=True)
@@ -158,11 +170,18 @@ class BakeJob:
             raise Cancelled
         self._messages.put(("progress", Progress(stage, done, total, self.progress.started)))
 
+    def _preview(self, what: str, radiance) -> None:
+        if self._stop.is_set():
+            raise Cancelled
+        self._messages.put(("preview", (what, radiance)))
+
     def _run(self) -> None:
         try:
             self._tick("form_factors", 0, 1)
-            result = core_bake.bake(self.prepared.exported.scene, self.prepared.settings, run=core_bake.run_here,
-                                    progress=self._tick, cache=self.prepared.cache, reuse=self.reuse)
+            with runner(self.prepared.options) as run:        # this process, or the farm
+                result = core_bake.bake(self.prepared.exported.scene, self.prepared.settings, run=run,
+                                        progress=self._tick, cache=self.prepared.cache, reuse=self.reuse,
+                                        preview=self._preview)
             if self._stop.is_set():
                 raise Cancelled
             self._messages.put(("done", result))

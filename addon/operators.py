@@ -15,6 +15,7 @@ from ..core.errors import GoralError
 from . import job
 from .headless import view_settings
 from .lights import export_camera
+from . import writeback
 from .writeback import IRRADIANCE, RADIANCE
 
 RENDER_IMAGE = "Goral Render"
@@ -55,10 +56,15 @@ class GORAL_OT_bake(bpy.types.Operator):
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         messages = work.poll()
-        if any(kind != "progress" for kind, _ in messages):
+        if any(kind not in ("progress", "preview") for kind, _ in messages):
             return _finish(self, context, work, messages)
-        for _, progress in messages:
-            work.progress = progress
+        for kind, value in messages:
+            if kind == "progress":
+                work.progress = value
+        previews = [value for kind, value in messages if kind == "preview"]
+        if previews:                                   # the newest only: what the light looks like now
+            what, radiance = previews[-1]
+            writeback.show_preview(job.receiving(work.prepared), radiance, work.preview_saved)
         _status(context, work.progress.text())
         _redraw(context)
         return {"RUNNING_MODAL"}
@@ -207,7 +213,9 @@ def _finish(operator, context, work: job.BakeJob, messages: list) -> set:
     if job.running is work:
         job.running = None
     _status(context, None)
-    outcome = next(((kind, value) for kind, value in messages if kind != "progress"), ("cancelled", None))
+    writeback.end_preview(work.preview_saved)
+    outcome = next(((kind, value) for kind, value in messages if kind not in ("progress", "preview")),
+                   ("cancelled", None))
     kind, value = outcome
     if kind == "cancelled":
         operator.report({"WARNING"}, "bake cancelled: nothing in the scene was changed")

@@ -91,6 +91,50 @@ def _make_single_user(baked: list[ExportedObject], warnings: list[str]) -> None:
                         + ", ".join(sorted(copied)))
 
 
+PREVIEW = "Goral Preview"
+
+
+def show_preview(objects: list[ExportedObject], radiance: np.ndarray, saved: dict) -> None:
+    """The live preview: ``radiance`` (c, 3) into a ``Goral Preview`` attribute made active
+    on every baked mesh that one object alone uses (a shared mesh would need copying, which
+    a preview must not do). ``saved`` collects, on first write, what ``end_preview`` restores."""
+    users: dict[str, int] = {}
+    for exported in objects:
+        if exported.original is not None and exported.original.type == "MESH":
+            users[exported.original.data.name] = users.get(exported.original.data.name, 0) + 1
+    for exported in objects:
+        if exported.original is None or exported.original.type != "MESH":
+            continue
+        mesh = exported.original.data
+        if users[mesh.name] > 1 or mesh.users > 1 or mesh.library is not None:
+            continue
+        attributes = mesh.color_attributes
+        if mesh.name not in saved:
+            active = attributes.active_color
+            saved[mesh.name] = (active.name if active is not None else None, attributes.render_color_index)
+        _store(mesh, PREVIEW, _original_loops(exported, mesh, radiance[exported.corners.start:exported.corners.stop]))
+        attributes.active_color = attributes[PREVIEW]
+        mesh.update()
+
+
+def end_preview(saved: dict) -> None:
+    """Removes the preview attributes and gives each mesh back its own active colour attribute."""
+    for name, (active, render_index) in saved.items():
+        mesh = bpy.data.meshes.get(name)
+        if mesh is None:
+            continue
+        attributes = mesh.color_attributes
+        preview = attributes.get(PREVIEW)
+        if preview is not None:
+            attributes.remove(preview)
+        if active is not None and active in attributes:
+            attributes.active_color = attributes[active]
+        if 0 <= render_index < len(attributes):
+            attributes.render_color_index = render_index
+        mesh.update()
+    saved.clear()
+
+
 COPIES = "Goral Baked"
 
 

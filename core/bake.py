@@ -330,8 +330,13 @@ def cached_gather(geometry: PatchGeometry, settings: BakeSettings, cache: FormFa
 
 def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner = run_here,
          progress: Progress | None = None, cache: FormFactorCache | None = None,
-         announce: Callable[[str], None] | None = None, reuse: Bake | None = None) -> Bake:
+         announce: Callable[[str], None] | None = None, reuse: Bake | None = None,
+         preview: Callable[[str, np.ndarray], None] | None = None) -> Bake:
     """Bake diffuse global illumination for a scene given as arrays.
+
+    ``preview`` receives what the colours look like so far, as (what it is, (c, 3)
+    radiance at the scene's corners): the direct light as soon as it is known, then the
+    solved light before the final gather, for each round of refinement.
 
     ``announce`` receives one line saying which method runs and the memory it needs,
     before any work; a bake over the memory budget raises SceneError instead.
@@ -351,7 +356,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         patches = subdivide(checked, settings.patch_size)
         initial = len(patches)
     result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
-                            time.perf_counter() - clock)
+                            time.perf_counter() - clock, preview)
     budget = settings.element_budget or 4 * initial
     for _ in range(0 if kept else settings.refine_passes):
         finer = adaptive.refine(checked, result.patches, result.node_irradiance, settings.refine_threshold,
@@ -359,7 +364,8 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         if finer is None:
             break
         earlier = result
-        result = _bake_elements(scene, checked, finer, settings, run, progress, cache, announce, None, 0.0)
+        result = _bake_elements(scene, checked, finer, settings, run, progress, cache, announce, None, 0.0,
+                                preview)
         earlier.matrix.release()
         result.seconds = {k: result.seconds[k] + earlier.seconds.get(k, 0.0) for k in result.seconds}
         result.rays += earlier.rays
@@ -370,7 +376,8 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
 
 def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settings: BakeSettings, run: JobRunner,
                    progress: Progress | None, cache: FormFactorCache | None,
-                   announce: Callable[[str], None] | None, reuse: Bake | None, subdivided: float) -> Bake:
+                   announce: Callable[[str], None] | None, reuse: Bake | None, subdivided: float,
+                   preview: Callable[[str, np.ndarray], None] | None = None) -> Bake:
     """The bake of one set of elements: transport, direct light, solve and display."""
     seconds = {}
     warnings: list[str] = []
@@ -423,6 +430,8 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
                            settings.form_factors.seed)
     reflected = (np.maximum(_direct_reflectance(patches, patch_lights) * direct - sent.taken, 0.0)
                  + patches.rho * sent.landed)
+    if preview is not None:
+        preview("direct light", _corner_preview(patches, direct + sent.landed))
     emitted = reflected if transported else own + reflected
     solution = solve_blocks(settings.solver, matrix, patches.rho, emitted, patches.areas, settings.tolerance)
     if transported:  # solved for the reflected light only; emitters add their own
@@ -434,6 +443,8 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     # that are integrated exactly as lights.
     exact_own = own if faces is not None else 0.0
     irradiance = direct + sent.landed + matrix.product(solution.radiosity - (own if transported else 0.0))
+    if preview is not None:
+        preview("solved", _corner_preview(patches, irradiance))
     clock = time.perf_counter()
     found = node_direct = node_lamp_direct = None
     gather_status = "off"
@@ -477,6 +488,12 @@ def _node_direct(geometry, scene, exact_faces, found, settings: BakeSettings, ru
         return lamps, lamps
     others = lighting.DirectLights(Lamps.none(), scene.area_emitters, exact_faces, scene.sky, rays)
     return lamps, lamps + gather.direct(geometry, others, found, seed, run)
+
+
+def _corner_preview(patches: Patches, irradiance: np.ndarray) -> np.ndarray:
+    """Radiance shown at the scene's corners under patch irradiance H, (c, 3): patch values
+    averaged at the nodes, before the final gather refines them."""
+    return shading.corner_values(patches, shading.node_values(patches, _shown_radiance(patches, irradiance)))
 
 
 def _shown_radiance(patches: Patches, irradiance: np.ndarray) -> np.ndarray:

@@ -56,8 +56,9 @@ def download(platform: str, folder: Path) -> list[Path]:
 
 
 def tracked_files() -> list[Path]:
-    """The files git tracks (the builder then drops what the manifest excludes)."""
-    listed = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, check=True, capture_output=True).stdout
+    """The files git tracks or would (not ignored); the builder then drops what the manifest excludes."""
+    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                            check=True, capture_output=True).stdout
     return [ROOT / name for name in listed.decode().split("\0") if name]
 
 

@@ -233,3 +233,50 @@ def test_the_panel_draws_in_every_state(cornell):
             bpy.ops.goral.bake()
         for panel in (panels.GORAL_PT_radiosity, panels.GORAL_PT_radiosity_output):
             panel.draw(SimpleNamespace(layout=Layout()), bpy.context)
+
+
+def test_the_live_preview_shows_the_light_so_far_and_is_gone_after(cornell):
+    """Direct light first, then the solved light, in a "Goral Preview" attribute made active;
+    the finished bake replaces it, and Esc after a preview leaves the meshes as they were."""
+    before = attributes(cornell)
+    floor = cornell.objects["Floor"].data
+    active_before = floor.color_attributes.active_color_name
+    operator = FakeOperator()
+    assert operators.start(operator, bpy.context)
+    deadline = time.perf_counter() + 120
+    while "Goral Preview" not in floor.color_attributes and time.perf_counter() < deadline:
+        assert operators.GORAL_OT_bake.modal(operator, bpy.context, SimpleNamespace(type="TIMER")) \
+            == {"RUNNING_MODAL"}, operator.reports
+        time.sleep(0.01)
+    assert floor.color_attributes.active_color.name == "Goral Preview"
+    preview = np.empty(len(floor.loops) * 4, np.float32)
+    floor.color_attributes["Goral Preview"].data.foreach_get("color", preview)
+    assert preview.reshape(-1, 4)[:, :3].max() > 0                 # lit already
+    assert operators.GORAL_OT_bake.modal(operator, bpy.context, SimpleNamespace(type="ESC")) == {"CANCELLED"}
+    assert attributes(cornell) == before and floor.color_attributes.active_color_name == active_before
+    operator = FakeOperator()
+    assert operators.start(operator, bpy.context)
+    assert run_modal(operator, bpy.context) == {"FINISHED"}
+    assert "Goral Preview" not in floor.color_attributes and floor.color_attributes.active_color.name == "Goral"
+
+
+def test_a_remote_farm_is_refused_while_online_access_is_off_and_named_when_unreachable(cornell):
+    from goral.addon import preferences
+
+    goral.unregister()                                    # enabled as Blender enables add-ons instead
+    bpy.ops.preferences.addon_enable(module="goral")
+    try:
+        prefs = preferences.get()
+        assert prefs is not None and prefs.farm == "HERE"
+        prefs.farm, prefs.scheduler = "REMOTE", "tls://render-01.example.org:8786"
+        assert not bpy.app.online_access
+        with pytest.raises(RuntimeError, match="online access is off"):
+            bpy.ops.goral.bake()
+        prefs.scheduler, prefs.timeout = "tcp://127.0.0.1:9", 2.0   # loopback: allowed, but nobody listens
+        with pytest.raises(RuntimeError, match="cannot reach the scheduler"):
+            bpy.ops.goral.bake()
+        assert "Goral" not in cornell.objects["Floor"].data.color_attributes
+        prefs.farm = "HERE"
+    finally:
+        bpy.ops.preferences.addon_disable(module="goral")
+        goral.register()

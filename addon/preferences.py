@@ -1,0 +1,138 @@
+"""Goral's add-on preferences: where bakes run (in Blender, or on a remote farm) and the
+form-factor cache; and Test Connection, which lists the farm's workers."""
+
+from __future__ import annotations
+
+import ipaddress
+import urllib.parse
+from pathlib import Path
+
+import bpy
+from bpy.props import EnumProperty, FloatProperty, StringProperty
+
+from ..core.cache import DEFAULT_LIMIT
+from ..core.errors import FarmError, GoralError
+
+# The add-on's module name: "bl_ext.<repository>.goral" as an extension, "goral" when
+# registered from the package directly (tests, scripts).
+ADDON = __package__.rpartition(".")[0]
+
+FARMS = [
+    ("HERE", "In Blender", "Run the bake's jobs on this computer's cores, inside Blender"),
+    ("REMOTE", "Remote Farm", "Send the jobs to a Dask scheduler started with `goral scheduler`, "
+                              "whose workers run the same Goral"),
+]
+
+
+class GoralPreferences(bpy.types.AddonPreferences):
+    bl_idname = ADDON
+
+    farm: EnumProperty(name="Run Bakes", items=FARMS, default="HERE",
+                       description="Where the heavy stages of a bake run")
+    scheduler: StringProperty(name="Scheduler", default="",
+                              description="Address of the farm's scheduler, such as tls://render-01:8786")
+    tls_dir: StringProperty(name="Certificates", subtype="DIR_PATH", default="",
+                            description="Folder of client certificates made by `goral farm-certs` "
+                                        "(empty: plain TCP, for loopback only)")
+    timeout: FloatProperty(name="Timeout", default=60.0, min=1.0, soft_max=600.0, subtype="TIME_ABSOLUTE",
+                           unit="TIME_ABSOLUTE", description="Give up when the farm does not answer for this long")
+    cache_folder: StringProperty(name="Cache Folder", subtype="DIR_PATH", default="",
+                                 description="Where form factors are kept between bakes (empty: the per-user cache)")
+    cache_limit: FloatProperty(name="Cache Size", default=DEFAULT_LIMIT / 2 ** 30, min=0.0, soft_max=64.0,
+                               subtype="NONE", unit="NONE", precision=1,
+                               description="Most gibibytes the cache may hold; the oldest files go first")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(self, "farm", expand=True)
+        if self.farm == "REMOTE":
+            layout.prop(self, "scheduler")
+            layout.prop(self, "tls_dir")
+            layout.prop(self, "timeout")
+            layout.operator("goral.test_farm", icon="LINKED")
+        layout.prop(self, "cache_folder")
+        layout.prop(self, "cache_limit", text="Cache Size (GiB)")
+
+
+def get(context=None) -> GoralPreferences | None:
+    """These preferences, or None where Goral runs without being an enabled add-on."""
+    addons = (context or bpy.context).preferences.addons
+    entry = addons.get(ADDON)
+    return entry.preferences if entry is not None else None
+
+
+def farm_options(context=None) -> dict:
+    """BakeOptions fields for the farm these preferences name (in Blender: none).
+    Refuses a remote scheduler while Blender's online access is off, saying why."""
+    prefs = get(context)
+    if prefs is None or prefs.farm == "HERE":
+        return {"workers": 0, "scheduler": None, "tls_dir": None}
+    address = prefs.scheduler.strip()
+    if not address:
+        raise GoralError("Remote Farm is chosen but no scheduler is set: enter its address in "
+                         "Preferences → Add-ons → Goral, or choose In Blender")
+    if not _loopback(address) and not bpy.app.online_access:
+        raise GoralError(f"the farm at {address} is on the network, and Blender's online access is off: "
+                         "allow it in Preferences → System → Network, or use a farm on this computer")
+    tls = Path(bpy.path.abspath(prefs.tls_dir)) if prefs.tls_dir else None
+    return {"workers": None, "scheduler": address, "tls_dir": tls, "timeout": prefs.timeout}
+
+
+def cache_options(context=None) -> dict:
+    prefs = get(context)
+    if prefs is None:
+        return {"folder": None, "limit_bytes": DEFAULT_LIMIT}
+    folder = Path(bpy.path.abspath(prefs.cache_folder)) if prefs.cache_folder else None
+    return {"folder": folder, "limit_bytes": int(prefs.cache_limit * 2 ** 30)}
+
+
+def _loopback(address: str) -> bool:
+    host = urllib.parse.urlsplit(address if "://" in address else f"tcp://{address}").hostname or ""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class GORAL_OT_test_farm(bpy.types.Operator):
+    """Connect to the farm and list its workers, their Goral and threads"""
+
+    bl_idname = "goral.test_farm"
+    bl_label = "Test Connection"
+
+    def execute(self, context):
+        from ..farm.runner import code_fingerprint
+        from ..farm.session import _connect
+
+        try:
+            options = farm_options(context)
+            if options["scheduler"] is None:
+                self.report({"INFO"}, "bakes run in Blender: there is no farm to test")
+                return {"FINISHED"}
+            client = _connect(options["scheduler"], options["tls_dir"], timeout=min(options["timeout"], 10.0))
+        except GoralError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        try:
+            workers = client.scheduler_info()["workers"]
+            versions = client.run(code_fingerprint)
+        except (OSError, FarmError) as error:
+            self.report({"ERROR"}, f"the scheduler answered, but asking its workers failed: {error}")
+            return {"CANCELLED"}
+        finally:
+            client.close()
+        mine = code_fingerprint()
+        for address, info in sorted(workers.items()):
+            theirs = tuple(versions.get(address, ("?", "?")))
+            same = "same Goral" if theirs == mine else f"OTHER Goral {theirs[0]} ({theirs[1]})"
+            self.report({"INFO"}, f"{info.get('name', address)}: {info.get('nthreads', '?')} threads, {same}")
+        self.report({"INFO"}, f"{len(workers)} workers at {options['scheduler']}")
+        return {"FINISHED"}
+
+
+classes = (GoralPreferences, GORAL_OT_test_farm)
+register, unregister = bpy.utils.register_classes_factory(classes)
