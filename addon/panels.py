@@ -65,6 +65,7 @@ class GORAL_PT_radiosity_output(bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("goral.render_view", icon="IMAGE")
         row.operator("goral.clear", icon="TRASH")
+        layout.operator_menu_enum("goral.hook_up", "into", icon="NODE_MATERIAL")
 
 
 classes = (GORAL_PT_radiosity, GORAL_PT_radiosity_output)

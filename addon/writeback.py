@@ -129,6 +129,8 @@ def end_preview(saved: dict) -> None:
             attributes.remove(preview)
         if active is not None and active in attributes:
             attributes.active_color = attributes[active]
+        elif active is None:
+            attributes.active_color_name = ""      # Blender 5.3 keeps a removed attribute's name
         if 0 <= render_index < len(attributes):
             attributes.render_color_index = render_index
         mesh.update()

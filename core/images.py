@@ -145,7 +145,7 @@ def write_exr(path: str | os.PathLike, rgb: np.ndarray, *, half: bool = True) ->
             "write with half=False"
         )
     _write_atomically(path, "openexr", pixels, "half" if half else "float",
-                      {"compression": "zip", "oiio:ColorSpace": "lin_rec709",
+                      {"compression": "zip", "oiio:ColorSpace": "lin_rec709_scene",
                        "chromaticities": REC709_CHROMATICITIES})
     return path
 

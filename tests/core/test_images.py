@@ -183,8 +183,10 @@ def test_written_images_say_which_colours_they_hold(tmp_path):
     exr = images.write_exr(tmp_path / "linear.exr", np.full((2, 2, 3), 0.5, np.float32))
     png = images.write_png(tmp_path / "shown.png", np.full((2, 2, 3), 0.5, np.float32), view="Standard")
     spec = oiio.ImageInput.open(str(exr)).spec()
-    assert spec.getattribute("oiio:ColorSpace") == "lin_rec709"
+    # the OCIO interop id of linear Rec.709; OpenImageIO 3.0 reads it back by its older name
+    assert spec.getattribute("oiio:ColorSpace") in {"lin_rec709_scene", "lin_rec709"}
     assert np.allclose(spec.getattribute("chromaticities"), images.REC709_CHROMATICITIES, atol=1e-6)
     spec = oiio.ImageInput.open(str(png)).spec()
-    assert spec.getattribute("oiio:ColorSpace") == "sRGB"
+    # sRGB, by the name of the OpenImageIO at hand (3.2 reports the interop id)
+    assert spec.getattribute("oiio:ColorSpace") in {"sRGB", "srgb_rec709_scene", "srgb_rec709_display"}
     assert "view Standard" in spec.getattribute("ImageDescription")
