@@ -133,6 +133,8 @@ def _swap_materials(obj, item: Pending, made: list, for_emission: bool) -> None:
     for slot, material in enumerate(item.materials):
         copy = material.copy() if material is not None else bpy.data.materials.new("goral_empty_slot")
         made.append(copy)
+        if bpy.app.version < (5, 0, 0) and not copy.use_nodes:    # Blender 4.x: a material may have no nodes
+            copy.use_nodes = True
         kind = item.colour.get(slot)
         if not for_emission and kind is not None and kind[0] == "base":
             _route_into_diffuse(copy.node_tree, kind[1], kind[2])

@@ -88,7 +88,8 @@ class MaterialReader:
 
 
 def _read_material(material) -> Surface:
-    tree = material.node_tree
+    # Blender 4.x: with Use Nodes off Cycles shades the viewport colour (5.x always uses nodes)
+    tree = material.node_tree if bpy.app.version >= (5, 0, 0) or material.use_nodes else None
     output = _active_output(tree) if tree is not None else None
     shader = _linked_node(output.inputs["Surface"]) if output is not None else None
     if shader is None:

@@ -76,8 +76,31 @@ def farm_options(context=None) -> dict:
     if not _loopback(address) and not bpy.app.online_access:
         raise GoralError(f"the farm at {address} is on the network, and Blender's online access is off: "
                          "allow it in Preferences → System → Network, or use a farm on this computer")
+    check_bundled_farm()
     tls = Path(bpy.path.abspath(prefs.tls_dir)) if prefs.tls_dir else None
     return {"workers": None, "scheduler": address, "tls_dir": tls, "timeout": prefs.timeout}
+
+
+def check_bundled_farm() -> None:
+    """Refuses the farm when another extension's Dask replaced the one Goral ships.
+
+    Blender installs every extension's wheels into one folder, keeping the newest of each
+    package: a second extension bundling a newer dask or distributed wins, and a farm
+    whose workers run Goral's would then mix versions. A bake in Blender needs no Dask and
+    is not affected."""
+    import importlib.metadata
+
+    package = Path(__file__).resolve().parents[1]
+    for name in ("dask", "distributed"):
+        shipped = sorted(package.glob(f"wheels/{name}-*.whl"))
+        if not shipped:
+            return                                   # not an installed extension (a development copy)
+        wanted = shipped[0].name.split("-")[1]
+        loaded = importlib.metadata.version(name)
+        if loaded != wanted:
+            raise GoralError(f"another extension installed {name} {loaded}, which replaced the {wanted} Goral "
+                             "ships, and Goral's farm workers need theirs: run bakes In Blender, or remove "
+                             "that extension")
 
 
 def cache_options(context=None) -> dict:

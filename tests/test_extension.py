@@ -102,3 +102,76 @@ def test_install_from_disk_enable_bake_disable_remove_leaves_nothing(extension_z
     assert found["uninstall"] == ["FINISHED"]
     assert found["left"] == {"scene_property": False, "classes": [], "addons": [], "handlers": [], "finders": [],
                              "files": False, "processes": 0}
+
+
+SECOND = r'''
+import json, sys
+sys.meta_path = [f for f in sys.meta_path if "editable" not in getattr(f, "__module__", "")]
+import bpy, importlib.metadata
+goral_zip, other_zip, scene_path = sys.argv[-3:]
+found = {}
+for path in (goral_zip, other_zip):
+    found.setdefault("install", []).append(sorted(bpy.ops.extensions.package_install_files(
+        filepath=path, repo="user_default", enable_on_install=True)))
+found["enabled"] = sorted(a.module for a in bpy.context.preferences.addons if a.module.startswith("bl_ext."))
+found["dask"] = importlib.metadata.version("dask")
+bpy.ops.wm.open_mainfile(filepath=scene_path, load_ui=False)
+bpy.context.scene.goral.quality = "DRAFT"
+found["bake"] = sorted(bpy.ops.goral.bake())
+preferences = sys.modules["bl_ext.user_default.goral.addon.preferences"]
+preferences.check_bundled_farm()                 # Goral's own Dask is the one loaded: no error
+real = importlib.metadata.version
+importlib.metadata.version = lambda name: "2099.1.0" if name == "dask" else real(name)
+try:
+    preferences.check_bundled_farm()
+    found["refused"] = None
+except Exception as error:
+    found["refused"] = str(error)
+print("RESULT " + json.dumps(found))
+'''
+
+
+def other_extension(tmp_path: Path, dask_version: str) -> Path:
+    """A second extension, built by Blender's builder, that bundles another Dask."""
+    source = tmp_path / "other_dask"
+    (source / "wheels").mkdir(parents=True)
+    for name in ("dask", "distributed"):
+        subprocess.run([sys.executable, "-m", "pip", "download", "--isolated", "--disable-pip-version-check", "-q",
+                        "--index-url", "https://pypi.org/simple", "--no-deps", "--only-binary=:all:",
+                        f"{name}=={dask_version}", "-d", str(source / "wheels")], check=True, timeout=300)
+    wheels = ", ".join(f'"./wheels/{w.name}"' for w in sorted((source / "wheels").glob("*.whl")))
+    (source / "blender_manifest.toml").write_text(
+        'schema_version = "1.0.0"\nid = "other_dask"\nversion = "1.0.0"\nname = "Other Dask"\n'
+        'tagline = "Bundles another Dask"\nmaintainer = "Test"\ntype = "add-on"\n'
+        f'blender_version_min = "4.2.0"\nlicense = ["SPDX:GPL-3.0-or-later"]\nwheels = [{wheels}]\n')
+    (source / "__init__.py").write_text("def register():\n    import dask\n\n\ndef unregister():\n    pass\n")
+    import sysconfig
+
+    builder = sorted((Path(sysconfig.get_paths()["purelib"]) / "bpy").glob(
+        "*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))[-1]
+    subprocess.run([sys.executable, str(builder), "build", "--source-dir", str(source), "--output-dir",
+                    str(tmp_path)], check=True, capture_output=True, timeout=300)
+    return tmp_path / "other_dask-1.0.0.zip"
+
+
+def test_a_second_extension_bundling_another_dask_leaves_goral_working(extension_zip, tmp_path):
+    """Blender keeps the newest wheel of a package that two extensions bundle; no Dask on
+    PyPI is newer than Goral's, so an older one loses and Goral bakes as before. A newer
+    one would win: Goral then refuses its farm (which needs its own Dask), by name."""
+    import shutil
+
+    other = other_extension(tmp_path, "2026.8.0")
+    scene = tmp_path / "cornell_box.blend"
+    shutil.copy(ROOT / "sample_scenes" / "cornell_box.blend", scene)
+    user = tmp_path / "user"
+    user.mkdir()
+    env = {**__import__("os").environ, "BLENDER_USER_RESOURCES": str(user)}
+    done = subprocess.run([sys.executable, "-P", "-c", SECOND, str(extension_zip), str(other), str(scene)],
+                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=600)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    assert done.returncode == 0 and lines, done.stdout[-3000:] + done.stderr[-3000:]
+    found = json.loads(lines[-1][len("RESULT "):])
+    assert found["install"] == [["FINISHED"], ["FINISHED"]]
+    assert found["enabled"] == ["bl_ext.user_default.goral", "bl_ext.user_default.other_dask"]
+    assert found["dask"] == "2026.11.0" and found["bake"] == ["FINISHED"]
+    assert "another extension installed dask 2099.1.0" in found["refused"]

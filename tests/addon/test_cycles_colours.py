@@ -76,7 +76,7 @@ def test_the_user_s_scene_is_left_as_it_was():
 
 def test_a_shader_goral_does_not_read_is_named_with_what_it_became():
     scene = blends.empty_scene()
-    mat = bpy.data.materials.new("Mixed By Noise")
+    mat = blends.new_material("Mixed By Noise")
     tree = mat.node_tree
     mix = tree.nodes.new("ShaderNodeMixShader")
     tree.links.new(tree.nodes.new("ShaderNodeTexNoise").outputs["Fac"], mix.inputs["Fac"])

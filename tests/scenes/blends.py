@@ -43,13 +43,21 @@ def empty_scene() -> bpy.types.Scene:
 def material(name: str, base=(0.8, 0.8, 0.8), emission=(0.0, 0.0, 0.0), strength=0.0, specular=0.0):
     """A Principled BSDF material; diffuse (Specular IOR Level 0) unless ``specular`` is
     given (Blender's default is 0.5)."""
-    mat = bpy.data.materials.new(name)
+    mat = new_material(name)
     node = mat.node_tree.nodes["Principled BSDF"]
     node.inputs["Specular IOR Level"].default_value = specular
     node.inputs["Base Color"].default_value = (*base, 1.0)
     node.inputs["Emission Color"].default_value = (*emission, 1.0)
     node.inputs["Emission Strength"].default_value = strength
     return mat
+
+
+def new_material(name: str) -> bpy.types.Material:
+    """A material with its node tree (Blender 4.x makes one only with Use Nodes on)."""
+    material = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0) and not material.use_nodes:      # 5.x: always, and deprecated
+        material.use_nodes = True
+    return material
 
 
 def mesh_object(scene, name: str, vertices, faces, mat=None) -> bpy.types.Object:
