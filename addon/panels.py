@@ -7,16 +7,25 @@ import bpy
 from . import job, preflight
 
 
-class GORAL_PT_radiosity(bpy.types.Panel):
-    bl_label = "Radiosity"
+class RenderPanel:
+    """Where Goral's panels live (Properties → Render), laid out as Blender's own are."""
+
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
     bl_context = "render"
 
-    def draw(self, context):
+    def split_layout(self):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
+        return layout
+
+
+class GORAL_PT_radiosity(RenderPanel, bpy.types.Panel):
+    bl_label = "Radiosity"
+
+    def draw(self, context):
+        layout = self.split_layout()
         settings = context.scene.goral
         work = job.running
         if work is not None:
@@ -48,17 +57,12 @@ def _size(size: int) -> str:
     return f"{size / 2 ** 30:.1f} GiB" if size >= 2 ** 30 else f"{size / 2 ** 20:.0f} MiB"
 
 
-class GORAL_PT_radiosity_output(bpy.types.Panel):
+class GORAL_PT_radiosity_output(RenderPanel, bpy.types.Panel):
     bl_label = "Output"
     bl_parent_id = "GORAL_PT_radiosity"
-    bl_space_type = "PROPERTIES"
-    bl_region_type = "WINDOW"
-    bl_context = "render"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         settings = context.scene.goral
         layout.prop(settings, "show_colours")
         layout.prop(settings, "use_cache")

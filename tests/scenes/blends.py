@@ -87,6 +87,14 @@ def camera(scene, location=(0.0, 0.0, 5.0), rotation=(0.0, 0.0, 0.0), ortho_scal
     return obj
 
 
+def aim(obj, target):
+    """Turns a camera (or light) so its −Z looks at ``target``, +Y up; returns it."""
+    from mathutils import Vector
+
+    obj.rotation_euler = (Vector(target) - obj.location).to_track_quat("-Z", "Y").to_euler()
+    return obj
+
+
 def world(scene, colour=(0.0, 0.0, 0.0), strength=0.0):
     scene.world = bpy.data.worlds.new("World")
     background = scene.world.node_tree.nodes["Background"]

@@ -422,6 +422,11 @@ def against_diffuse_part(tmp_path, sample: str, samples: int, cache):
     (Goral's image, Cycles' passes, table rows of per-object means)."""
     source = tmp_path / sample
     shutil.copy(blends.SAMPLES / sample, source)
+    return diffuse_means(tmp_path, source, samples, cache)
+
+
+def diffuse_means(tmp_path, source: Path, samples: int, cache):
+    """``against_diffuse_part`` for any .blend."""
     _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
     bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
     scene = cr.configure_reference(bpy.context.scene, samples=samples, resolution=(96, 72), glossy_bounces=64)
@@ -485,7 +490,6 @@ def test_colours_from_node_set_ups_match_the_diffuse_part_of_cycles(tmp_path, ca
 
 def test_objects_sunk_into_standing_on_and_through_a_floor_match_cycles(tmp_path, cache):
     import bmesh
-    from mathutils import Vector
 
     scene = blends.empty_scene()
     scene.render.resolution_x, scene.render.resolution_y = 96, 72
@@ -508,17 +512,8 @@ def test_objects_sunk_into_standing_on_and_through_a_floor_match_cycles(tmp_path
     sun.rotation_euler = (0.7, 0.0, 0.9)
     scene.collection.objects.link(sun)
     blends.world(scene, (0.6, 0.75, 1.0), 0.5)
-    camera = blends.camera(scene, location=(0.0, -3.2, 2.2))
-    camera.rotation_euler = (Vector((0.0, 0.0, 0.2)) - camera.location).to_track_quat("-Z", "Y").to_euler()
-    camera.data.lens = 30.0
-    source = blends.save(tmp_path / "contacts.blend")
-    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
-    bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
-    passes = cr.diffuse_part(cr.configure_reference(bpy.context.scene, samples=256, resolution=(96, 72),
-                                                    glossy_bounces=64))
-    cycles = cr.per_object_mean(passes["radiance"], passes["object_index"], passes["names"])
-    ours = cr.per_object_mean(goral, passes["object_index"], passes["names"])
-    rows = [(name, cycles[name], ours[name], None) for name in cycles]
+    blends.aim(blends.camera(scene, location=(0.0, -3.2, 2.2)), (0.0, 0.0, 0.2)).data.lens = 30.0
+    _, _, rows = diffuse_means(tmp_path, blends.save(tmp_path / "contacts.blend"), 256, cache)
     print(f"\ncontacts at an angle\n{table(rows)}")
     assert {row[0] for row in rows} == {"Floor", "Sunk Cube", "Open Box", "Post"}
     for name, theirs, mine, _ in rows:
@@ -532,8 +527,6 @@ def test_objects_sunk_into_standing_on_and_through_a_floor_match_cycles(tmp_path
 # spread as if diffuse.
 
 def test_a_wall_lit_only_by_a_glossy_floor_s_reflection_matches_cycles(tmp_path, cache):
-    from mathutils import Vector
-
     scene = blends.empty_scene()
     floor = blends.plane(scene, "Floor", size=4.0, mat=blends.material("Glossy Black", (0.0, 0.0, 0.0),
                                                                        specular=0.5))
@@ -544,16 +537,9 @@ def test_a_wall_lit_only_by_a_glossy_floor_s_reflection_matches_cycles(tmp_path,
     spot.data.energy, spot.data.spot_size, spot.data.spot_blend = 200.0, 0.7, 0.0
     spot.location = (0.0, 0.0, 2.0)                                   # straight down: the floor alone
     scene.collection.objects.link(spot)
-    camera = blends.camera(scene, location=(-1.5, 0.0, 1.2))
-    camera.rotation_euler = (Vector((1.5, 0.0, 0.8)) - camera.location).to_track_quat("-Z", "Y").to_euler()
-    camera.data.lens = 20.0
+    blends.aim(blends.camera(scene, location=(-1.5, 0.0, 1.2)), (1.5, 0.0, 0.8)).data.lens = 20.0
     blends.world(scene)
-    source = blends.save(tmp_path / "glossy_floor.blend")
-    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
-    bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
-    passes = cr.diffuse_part(cr.configure_reference(bpy.context.scene, samples=512, resolution=(96, 72),
-                                                    glossy_bounces=64))
-    cycles = cr.per_object_mean(passes["radiance"], passes["object_index"], passes["names"])
-    ours = cr.per_object_mean(goral, passes["object_index"], passes["names"])
-    print(f"\nwall lit by a glossy floor: Cycles {np.round(cycles['Wall'], 5)}, Goral {np.round(ours['Wall'], 5)}")
-    assert relative_error(ours["Wall"], cycles["Wall"]).max() < 0.15
+    _, _, rows = diffuse_means(tmp_path, blends.save(tmp_path / "glossy_floor.blend"), 512, cache)
+    (_, cycles, ours, _), = [row for row in rows if row[0] == "Wall"]
+    print(f"\nwall lit by a glossy floor: Cycles {np.round(cycles, 5)}, Goral {np.round(ours, 5)}")
+    assert relative_error(ours, cycles).max() < 0.15
