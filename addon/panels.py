@@ -14,18 +14,19 @@ class RenderPanel:
     bl_region_type = "WINDOW"
     bl_context = "render"
 
-    def split_layout(self):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        return layout
+
+def split(layout):
+    """Labels left, values right, no animation dots: Blender's property panels' layout."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout
 
 
 class GORAL_PT_radiosity(RenderPanel, bpy.types.Panel):
     bl_label = "Radiosity"
 
     def draw(self, context):
-        layout = self.split_layout()
+        layout = split(self.layout)
         settings = context.scene.goral
         work = job.running
         if work is not None:
@@ -62,7 +63,7 @@ class GORAL_PT_radiosity_output(RenderPanel, bpy.types.Panel):
     bl_parent_id = "GORAL_PT_radiosity"
 
     def draw(self, context):
-        layout = self.split_layout()
+        layout = split(self.layout)
         settings = context.scene.goral
         layout.prop(settings, "show_colours")
         layout.prop(settings, "use_cache")
