@@ -83,7 +83,14 @@ def prepare(context: bpy.types.Context) -> Prepared:
 def apply(prepared: Prepared, result: core_bake.Bake) -> tuple[int, list[str]]:
     """Writes the colours back (main thread); returns how many objects got them, and warnings."""
     warnings = list(prepared.exported.warnings) + list(result.warnings)
-    return write_back(receiving(prepared), result.corner_radiance, result.corner_irradiance, warnings), warnings
+    scale = exposure_scale(bpy.context.scene)
+    return write_back(receiving(prepared), scale * result.corner_radiance, result.corner_irradiance,
+                      warnings), warnings
+
+
+def exposure_scale(scene: bpy.types.Scene) -> float:
+    """2^exposure of the Radiosity panel: what the shown colours are scaled by."""
+    return 2.0 ** scene.goral.exposure
 
 
 def receiving(prepared: Prepared) -> list:

@@ -139,7 +139,7 @@ class GORAL_OT_render_view(bpy.types.Operator):
             result = work.result
             clock = time.perf_counter()
             image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky, camera,
-                                  aa=work.prepared.aa, direct=result.pixel_direct())
+                                  aa=work.prepared.aa, direct=result.pixel_direct()) * job.exposure_scale(scene)
         except GoralError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
@@ -179,6 +179,27 @@ class GORAL_OT_clear(bpy.types.Operator):
             bpy.data.images.remove(image)
         job.last = None
         self.report({"INFO"}, f"cleared the bake from {cleared} meshes")
+        return {"FINISHED"}
+
+
+class GORAL_OT_before_after(bpy.types.Operator):
+    """Switch the viewport between the scene's own colours and the bake (Solid shading)"""
+
+    bl_idname = "goral.before_after"
+    bl_label = "Before / After"
+
+    def execute(self, context):
+        shown = None
+        for window in context.window_manager.windows:
+            for area in window.screen.areas:
+                if area.type == "VIEW_3D":
+                    shading = area.spaces.active.shading
+                    shown = "MATERIAL" if shading.color_type == "VERTEX" else "VERTEX"
+                    shading.type, shading.color_type = "SOLID", shown
+        if shown is None:
+            self.report({"WARNING"}, "no 3D viewport to switch")
+            return {"CANCELLED"}
+        self.report({"INFO"}, "showing the bake" if shown == "VERTEX" else "showing the scene's own colours")
         return {"FINISHED"}
 
 
@@ -330,7 +351,7 @@ def _redraw(context) -> None:
 
 
 classes = (GORAL_OT_bake, GORAL_OT_resolve, GORAL_OT_cancel, GORAL_OT_render_view, GORAL_OT_clear,
-           GORAL_OT_hook_up)
+           GORAL_OT_before_after, GORAL_OT_hook_up)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 

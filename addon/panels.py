@@ -65,8 +65,10 @@ class GORAL_PT_radiosity_output(RenderPanel, bpy.types.Panel):
     def draw(self, context):
         layout = split(self.layout)
         settings = context.scene.goral
+        layout.prop(settings, "exposure")
         layout.prop(settings, "show_colours")
         layout.prop(settings, "use_cache")
+        layout.operator("goral.before_after", icon="SPLIT_HORIZONTAL")
         row = layout.row(align=True)
         row.operator("goral.render_view", icon="IMAGE")
         row.operator("goral.clear", icon="TRASH")

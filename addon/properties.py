@@ -15,6 +15,14 @@ QUALITIES = [
 ]
 
 
+def _retone(settings, context) -> None:
+    """Exposure changed: the colours of the last bake written again, scaled (no re-solve)."""
+    from . import job
+
+    if job.reusable(context.scene) is not None:
+        job.apply(job.last.prepared, job.last.result)
+
+
 class GoralSettings(bpy.types.PropertyGroup):
     """What a Radiosity bake of this scene is asked to do."""
 
@@ -29,6 +37,10 @@ class GoralSettings(bpy.types.PropertyGroup):
                                             "scene still casts and receives light")
     use_cache: BoolProperty(name="Cache Form Factors", default=True,
                             description="Keep form factors on disk, so bakes of the same geometry skip them")
+    exposure: FloatProperty(name="Exposure", default=0.0, soft_min=-10.0, soft_max=10.0, precision=2,
+                            update=_retone,
+                            description="Stops by which the baked colours and Render View are scaled "
+                                        "(2^exposure), applied without solving again; 0 keeps Cycles' units")
     show_colours: BoolProperty(name="Show in Viewport", default=True,
                                description="After a bake, switch Solid shading to Attribute colour")
 

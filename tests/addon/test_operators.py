@@ -310,3 +310,15 @@ def test_the_bake_hooked_into_materials_reaches_gltf_as_color_0(cornell, tmp_pat
     for colour in colours:
         assert np.abs(baked - colour).max(axis=1).min() < 1e-5
     assert len(floor.data.materials[0].node_tree.nodes["Goral Bake"].outputs["Color"].links) == 1
+
+
+def test_exposure_retones_the_bake_without_solving_again(cornell, monkeypatch):
+    bpy.ops.goral.bake()
+    before = np.frombuffer(attributes(cornell)[("Floor", "Goral")], np.float32).reshape(-1, 4)[:, :3]
+    monkeypatch.setattr(job.BakeJob, "_run", lambda self: pytest.fail("solved again"))
+    cornell.goral.exposure = 1.0                                       # one stop: twice as bright
+    after = np.frombuffer(attributes(cornell)[("Floor", "Goral")], np.float32).reshape(-1, 4)[:, :3]
+    np.testing.assert_allclose(after, 2.0 * before, rtol=1e-6)
+    cornell.goral.exposure = 0.0
+    again = np.frombuffer(attributes(cornell)[("Floor", "Goral")], np.float32).reshape(-1, 4)[:, :3]
+    np.testing.assert_allclose(again, before, rtol=1e-6)
