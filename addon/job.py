@@ -9,6 +9,7 @@ writes the colours after it ends. A cancelled or failed job writes nothing.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -76,6 +77,10 @@ def prepare(context: bpy.types.Context) -> Prepared:
         receivers = {obj.name for obj in context.selected_objects}
         if not receivers:
             raise GoralError("nothing is selected: select the objects to bake, or untick Selected Only")
+    if scene.goral.changed_only:
+        edited_ones = changed_receivers(scene)
+        if edited_ones is not None:
+            receivers = edited_ones if receivers is None else receivers & edited_ones
     cache = FormFactorCache(**preferences.cache_options()) if options.use_cache else None
     return Prepared(exported, options, settings, aa, receivers, cache)
 
@@ -84,8 +89,22 @@ def apply(prepared: Prepared, result: core_bake.Bake) -> tuple[int, list[str]]:
     """Writes the colours back (main thread); returns how many objects got them, and warnings."""
     warnings = list(prepared.exported.warnings) + list(result.warnings)
     scale = exposure_scale(bpy.context.scene)
-    return write_back(receiving(prepared), scale * result.corner_radiance, result.corner_irradiance,
-                      warnings), warnings
+    with own_writes():
+        count = write_back(receiving(prepared), scale * result.corner_radiance, result.corner_irradiance, warnings)
+    return count, warnings
+
+
+@contextlib.contextmanager
+def own_writes():
+    """Goral writing colours: the depsgraph updates that causes are not the artist's edits.
+    They are evaluated here, before leaving, so the handler sees them now and lets them by."""
+    global writing
+    writing = True
+    try:
+        yield
+        bpy.context.evaluated_depsgraph_get()
+    finally:
+        writing = False
 
 
 def exposure_scale(scene: bpy.types.Scene) -> float:
@@ -204,8 +223,12 @@ class BakeJob:
 # Re-solve use what it keeps (geometry, form factors, node light).
 running: BakeJob | None = None
 last: BakeJob | None = None
-# Whether materials, lights or the world changed since ``last`` (Re-solve lights up).
+# Whether materials, lights or the world changed since ``last`` (Re-solve lights up);
+# which objects were edited since then, and whether a light or the world was (Changed Only).
 edited = False
+changed: set = set()
+lights_changed = False
+writing = False
 
 
 def reusable(scene: bpy.types.Scene) -> core_bake.Bake | None:
@@ -218,16 +241,40 @@ def reusable(scene: bpy.types.Scene) -> core_bake.Bake | None:
 
 @bpy.app.handlers.persistent
 def notice_edits(scene, depsgraph) -> None:
-    """Depsgraph handler: the panel's pre-flight looks again, and the bake is marked stale
-    when shading changes (it never re-bakes by itself)."""
-    global edited
+    """Depsgraph handler: the panel's pre-flight looks again; the bake is marked stale when
+    shading changes (it never re-bakes by itself); edited objects are noted for Changed Only."""
+    global edited, lights_changed
     from . import preflight
 
     preflight.forget()
-    if last is None or edited:
+    if last is None or writing:
         return
     for update in depsgraph.updates:
-        if isinstance(update.id, (bpy.types.Material, bpy.types.Light, bpy.types.World, bpy.types.NodeTree)) \
-                or (isinstance(update.id, bpy.types.Object) and update.id.type == "LIGHT"):
+        block = getattr(update.id, "original", update.id)
+        if isinstance(block, (bpy.types.Light, bpy.types.World)) or (
+                isinstance(block, bpy.types.Object) and block.type == "LIGHT"):
+            lights_changed = edited = True
+        elif isinstance(block, bpy.types.Object):
+            changed.add(block.name)
+        elif isinstance(block, bpy.types.Mesh):
+            changed.update(o.name for o in scene.objects if o.data == block)
+        elif isinstance(block, (bpy.types.Material, bpy.types.NodeTree)):
             edited = True
-            return
+            changed.update(o.name for o in scene.objects
+                           if any(slot.material is not None and (slot.material == block or slot.material.node_tree
+                                                                 == block) for slot in o.material_slots))
+
+
+def changed_receivers(scene: bpy.types.Scene) -> set | None:
+    """The objects Changed Only gives colours to (None: all, after a light or world edit)."""
+    if last is None or lights_changed:
+        return None
+    if not changed:
+        raise GoralError("nothing changed since the last bake: edit an object, or untick Changed Only")
+    return set(changed)
+
+
+def forget_changes() -> None:
+    global edited, lights_changed
+    edited = lights_changed = False
+    changed.clear()

@@ -64,7 +64,8 @@ class GORAL_OT_bake(bpy.types.Operator):
         previews = [value for kind, value in messages if kind == "preview"]
         if previews:                                   # the newest only: what the light looks like now
             what, radiance = previews[-1]
-            writeback.show_preview(job.receiving(work.prepared), radiance, work.preview_saved)
+            with job.own_writes():
+                writeback.show_preview(job.receiving(work.prepared), radiance, work.preview_saved)
         _status(context, work.progress.text())
         _redraw(context)
         return {"RUNNING_MODAL"}
@@ -283,7 +284,8 @@ def _finish(operator, context, work: job.BakeJob, messages: list) -> set:
     if job.running is work:
         job.running = None
     _status(context, None)
-    writeback.end_preview(work.preview_saved)
+    with job.own_writes():
+        writeback.end_preview(work.preview_saved)
     outcome = next(((kind, value) for kind, value in messages if kind not in ("progress", "preview")),
                    ("cancelled", None))
     kind, value = outcome
@@ -303,7 +305,8 @@ def _finish(operator, context, work: job.BakeJob, messages: list) -> set:
     count, warnings = job.apply(work.prepared, value)
     for message in warnings:
         operator.report({"WARNING"}, message)
-    job.last, job.edited = work, False
+    job.last = work
+    job.forget_changes()
     if context.scene.goral.show_colours:
         _show_attribute_colours(context)
     seconds = time.perf_counter() - work.progress.started

@@ -46,6 +46,7 @@ class GORAL_PT_radiosity(RenderPanel, bpy.types.Panel):
         column.prop(settings, "quality")
         column.prop(settings, "patch_size")
         column.prop(settings, "selected_only")
+        column.prop(settings, "changed_only")
         if work is None:
             found = preflight.check(context)
             box = layout.box()

@@ -35,6 +35,10 @@ class GoralSettings(bpy.types.PropertyGroup):
     selected_only: BoolProperty(name="Selected Only", default=False,
                                 description="Write colours to the selected objects only; the rest of the "
                                             "scene still casts and receives light")
+    changed_only: BoolProperty(name="Changed Only", default=False,
+                               description="Write colours only to the objects edited since the last bake "
+                                           "(all of them after a light or world edit); the rest still "
+                                           "casts and receives light")
     use_cache: BoolProperty(name="Cache Form Factors", default=True,
                             description="Keep form factors on disk, so bakes of the same geometry skip them")
     exposure: FloatProperty(name="Exposure", default=0.0, soft_min=-10.0, soft_max=10.0, precision=2,

@@ -322,3 +322,19 @@ def test_exposure_retones_the_bake_without_solving_again(cornell, monkeypatch):
     cornell.goral.exposure = 0.0
     again = np.frombuffer(attributes(cornell)[("Floor", "Goral")], np.float32).reshape(-1, 4)[:, :3]
     np.testing.assert_allclose(again, before, rtol=1e-6)
+
+
+def test_changed_only_colours_just_the_objects_edited_since_the_last_bake(cornell):
+    bpy.ops.goral.bake()
+    before = attributes(cornell)
+    block = cornell.objects["Tall Block"]
+    block.location.x += 0.05
+    job.notice_edits(cornell, SimpleNamespace(updates=[SimpleNamespace(id=block)]))   # as the depsgraph would
+    cornell.goral.changed_only = True
+    assert bpy.ops.goral.bake() == {"FINISHED"}
+    after = attributes(cornell)
+    assert after[("Tall Block", "Goral")] != before[("Tall Block", "Goral")]
+    for name in ("Floor", "Back Wall", "Short Block"):
+        assert after[(name, "Goral")] == before[(name, "Goral")], name      # the rest kept their colours
+    with pytest.raises(RuntimeError, match="nothing changed since the last bake"):
+        bpy.ops.goral.bake()
