@@ -50,7 +50,8 @@ class GORAL_PT_radiosity(RenderPanel, bpy.types.Panel):
         if work is None:
             found = preflight.check(context)
             box = layout.box()
-            box.label(text=f"About {found.patches:,} patches, {_size(found.memory)} ({found.method})", icon="INFO")
+            box.label(text=f"About {found.patches:,} patches, {_size(found.memory)}, {found.seconds:.0f} s "
+                           f"({found.method})", icon="INFO")
             for level, message in found.problems:
                 box.label(text=message, icon="ERROR" if level == "ERROR" else "INFO")
 

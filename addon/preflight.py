@@ -1,6 +1,6 @@
 """What the Radiosity panel says before a bake: an estimate of patches and memory, and the
 scene's problems, each named with what to do. Cheap enough to redraw with: it reads
-object sizes and flags, never the meshes' faces, and is kept until something changes."""
+object sizes, flags and face areas in bulk, and is kept until something changes."""
 
 from __future__ import annotations
 
@@ -16,17 +16,24 @@ from ..core.formfactors import FormFactorSettings
 from .headless import QUALITY
 
 GEOMETRY = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
+# Rays a second the ray stages cast per core (bench/methods.py --scenes, 2026-12-17: 5.4 M
+# rays/s for form-factor rows and 6.1 M for the gather's, on 2 cores), and what a bake
+# costs besides its rays (export, solve, write-back), for the estimate before a bake.
+RAYS_PER_CORE_SECOND = 2.7e6
+FIXED_SECONDS = 1.0
 
 
 @dataclass(frozen=True)
 class Preflight:
     """patches : about how many (both sides of two-sided faces); memory : bytes the bake
-    would take by the method it would use; method : that method; problems : (level,
-    message) with level "ERROR" (the bake would refuse) or "WARNING"."""
+    would take by the method it would use; method : that method; seconds : about how long
+    it would take in Blender; problems : (level, message) with level "ERROR" (the bake
+    would refuse) or "WARNING"."""
 
     patches: int
     memory: int
     method: str
+    seconds: float
     problems: tuple
 
 
@@ -80,26 +87,42 @@ def _look(scene) -> Preflight:
     except SceneError as error:
         memory, method = methods.estimate("sparse", patches, settings, preset["gather"]), "sparse"
         problems.append(("ERROR", f"{error} (raise Patch Size or lower the Quality)"))
-    return Preflight(patches, memory, method, tuple(problems))
+    from ..core.bake import usable_cores
+
+    rays = patches * (preset["rays"] + preset["gather"]) * (1 + preset["refine"])
+    seconds = FIXED_SECONDS + rays / (RAYS_PER_CORE_SECOND * usable_cores())
+    return Preflight(patches, memory, method, seconds, tuple(problems))
 
 
 def _patches(scene, objects) -> int:
-    """Patches from each object's bounding-box surface (an upper bound for boxes, close for
-    rooms) and the patch size the bake would use."""
-    areas, corners = [], []
+    """Patches of each object: its surface (its faces' areas for a mesh, its bounding box's
+    for the rest) over the patch size the bake would use, but never fewer than its faces
+    (a patch is never coarser than a face); on both sides unless Backface Culling is on."""
+    surfaces, corners = [], []
     for obj in objects:
+        matrix = np.array(obj.matrix_world)
         box = np.array([obj.matrix_world @ _vector(c) for c in obj.bound_box])
         corners.append(box)
-        size = np.ptp(box, axis=0)
-        areas.append(2 * (size[0] * size[1] + size[1] * size[2] + size[0] * size[2]))
+        faces = 0
+        if obj.type == "MESH" and len(obj.data.polygons):
+            faces = len(obj.data.polygons)
+            face_areas = np.empty(faces)
+            obj.data.polygons.foreach_get("area", face_areas)
+            area = face_areas.sum() * abs(np.linalg.det(matrix[:3, :3])) ** (2 / 3)
+        else:
+            size = np.ptp(box, axis=0)
+            area = 2 * (size[0] * size[1] + size[1] * size[2] + size[0] * size[2])
+        culled = [slot.material.use_backface_culling for slot in obj.material_slots if slot.material]
+        surfaces.append((area, faces, 1 if culled and all(culled) else 2))
     if not corners:
         return 0
-    everything = np.concatenate(corners)
     if scene.goral.patch_size > 0:
         patch = scene.goral.patch_size
     else:
-        patch = float(np.linalg.norm(np.ptp(everything, axis=0))) * QUALITY[scene.goral.quality.lower()]["patch_fraction"]
-    return int(math.ceil(2 * sum(areas) / max(patch * patch, 1e-12)))
+        extent = np.ptp(np.concatenate(corners), axis=0)
+        patch = float(np.linalg.norm(extent)) * QUALITY[scene.goral.quality.lower()]["patch_fraction"]
+    return int(sum(sides * max(math.ceil(area / max(patch * patch, 1e-12)), faces)
+                   for area, faces, sides in surfaces))
 
 
 def _lit(scene, objects) -> bool:

@@ -32,6 +32,7 @@ def cornell(tmp_path):
     shutil.copy(blends.SAMPLES / "cornell_box.blend", path)
     bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
     bpy.context.scene.goral.quality = "DRAFT"
+    bpy.context.scene.goral.use_cache = False      # each bake does its work: no race with a cache hit
     return bpy.context.scene
 
 
@@ -205,7 +206,7 @@ def test_the_pre_flight_names_each_problem_with_what_to_do(cornell):
     from goral.addon import preflight
 
     found = preflight.check(bpy.context)
-    assert found.problems == () and found.patches > 0 and found.memory > 0
+    assert found.problems == () and found.patches > 0 and found.memory > 0 and found.seconds >= 1.0
     cornell.objects["Tall Block"].hide_render = True
     for light in [o for o in cornell.objects if o.type == "MESH"]:
         for slot in light.material_slots:
@@ -238,6 +239,7 @@ def test_the_panel_draws_in_every_state(cornell):
 def test_the_live_preview_shows_the_light_so_far_and_is_gone_after(cornell):
     """Direct light first, then the solved light, in a "Goral Preview" attribute made active;
     the finished bake replaces it, and Esc after a preview leaves the meshes as they were."""
+    cornell.goral.quality = "HIGH"                                # still running when Esc comes
     before = attributes(cornell)
     floor = cornell.objects["Floor"].data
     active_before = floor.color_attributes.active_color_name
@@ -254,6 +256,7 @@ def test_the_live_preview_shows_the_light_so_far_and_is_gone_after(cornell):
     assert preview.reshape(-1, 4)[:, :3].max() > 0                 # lit already
     assert operators.GORAL_OT_bake.modal(operator, bpy.context, SimpleNamespace(type="ESC")) == {"CANCELLED"}
     assert attributes(cornell) == before and floor.color_attributes.active_color_name == active_before
+    cornell.goral.quality = "DRAFT"
     operator = FakeOperator()
     assert operators.start(operator, bpy.context)
     assert run_modal(operator, bpy.context) == {"FINISHED"}
