@@ -230,9 +230,9 @@ def discard(pending: list[Pending]) -> None:
 
 def _remove(made: list) -> None:
     """Removes the temporary data blocks, objects before the meshes and materials they use."""
+    collections = {bpy.types.Scene: bpy.data.scenes, bpy.types.Object: bpy.data.objects,
+                   bpy.types.Material: bpy.data.materials, bpy.types.Image: bpy.data.images}
     for block in reversed(made):
-        collection = {bpy.types.Scene: bpy.data.scenes, bpy.types.Object: bpy.data.objects,
-                      bpy.types.Material: bpy.data.materials, bpy.types.Image: bpy.data.images}
-        for kind, blocks in collection.items():
+        for kind, blocks in collections.items():
             if isinstance(block, kind):
                 blocks.remove(block)

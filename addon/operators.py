@@ -23,24 +23,24 @@ RENDER_IMAGE = "Goral Render"
 POLL_SECONDS = 0.1
 
 
-class GORAL_OT_bake(bpy.types.Operator):
-    """Bake diffuse light into the Goral colour attribute of every mesh, by radiosity"""
+class BakeSteps:
+    """What Bake and Re-solve share: synchronous from scripts, modal from the UI; they
+    differ only in the earlier bake they reuse."""
 
-    bl_idname = "goral.bake"
-    bl_label = "Bake Radiosity"
-    bl_options = {"REGISTER", "UNDO"}
+    def reuse(self, context):
+        return None
 
     def execute(self, context):
         """Synchronous: for scripts and batch runs (a failure raises RuntimeError with its message)."""
         prepared = _prepare(self, context)
         if prepared is None:
             return {"CANCELLED"}
-        work = job.BakeJob(prepared)
+        work = job.BakeJob(prepared, self.reuse(context))
         work._run()                     # the same code path as the worker thread, here
         return _finish(self, context, work, work.poll())
 
     def invoke(self, context, event):
-        if not start(self, context):
+        if not start(self, context, self.reuse(context)):
             return {"CANCELLED"}
         context.window_manager.modal_handler_add(self)
         return {"RUNNING_MODAL"}
@@ -71,7 +71,15 @@ class GORAL_OT_bake(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
 
-class GORAL_OT_resolve(bpy.types.Operator):
+class GORAL_OT_bake(BakeSteps, bpy.types.Operator):
+    """Bake diffuse light into the Goral colour attribute of every mesh, by radiosity"""
+
+    bl_idname = "goral.bake"
+    bl_label = "Bake Radiosity"
+    bl_options = {"REGISTER", "UNDO"}
+
+
+class GORAL_OT_resolve(BakeSteps, bpy.types.Operator):
     """Solve again after colour, emission or light edits, keeping the last bake's form factors"""
 
     bl_idname = "goral.resolve"
@@ -82,21 +90,8 @@ class GORAL_OT_resolve(bpy.types.Operator):
     def poll(cls, context):
         return job.reusable(context.scene) is not None
 
-    def execute(self, context):
-        prepared = _prepare(self, context)
-        if prepared is None:
-            return {"CANCELLED"}
-        work = job.BakeJob(prepared, reuse=job.reusable(context.scene))
-        work._run()
-        return _finish(self, context, work, work.poll())
-
-    def invoke(self, context, event):
-        if not start(self, context, reuse=job.reusable(context.scene)):
-            return {"CANCELLED"}
-        context.window_manager.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    modal = GORAL_OT_bake.modal
+    def reuse(self, context):
+        return job.reusable(context.scene)
 
 
 class GORAL_OT_cancel(bpy.types.Operator):

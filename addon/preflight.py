@@ -138,20 +138,23 @@ def _lit(scene, objects) -> bool:
             return True
     for obj in objects:
         for slot in obj.material_slots:
-            if slot.material is not None and _emits(slot.material):
+            if emits(slot.material):
                 return True
     return False
 
 
-def _emits(material) -> bool:
-    tree = material.node_tree
-    if tree is None:
+def emits(material: bpy.types.Material | None) -> bool:
+    """Whether a material emits light through a Principled BSDF or an Emission node."""
+    if material is None or material.node_tree is None:
         return False
-    for node in tree.nodes:
-        if node.bl_idname == "ShaderNodeEmission":
-            return True
+    for node in material.node_tree.nodes:
         if node.bl_idname == "ShaderNodeBsdfPrincipled":
-            strength = node.inputs["Emission Strength"]
+            strength, colour = node.inputs["Emission Strength"], node.inputs["Emission Color"]
+            if (strength.is_linked or strength.default_value > 0) and \
+                    (colour.is_linked or max(colour.default_value[:3]) > 0):
+                return True
+        elif node.bl_idname == "ShaderNodeEmission":
+            strength = node.inputs["Strength"]
             if strength.is_linked or strength.default_value > 0:
                 return True
     return False

@@ -65,6 +65,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 import run  # bench/run.py: the machine and code facts every benchmark records
+from goral.addon.preflight import emits  # the add-on's test of "this material lights the scene"
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -106,30 +107,12 @@ def render_cycles(scene: bpy.types.Scene, samples: int, seed: int, resolution: t
     return passes, time.perf_counter() - clock
 
 
-def is_emissive(material: bpy.types.Material | None) -> bool:
-    """Whether a material emits light through a Principled BSDF or an Emission node."""
-    if material is None or material.node_tree is None:
-        return False
-    for node in material.node_tree.nodes:
-        if node.type == "BSDF_PRINCIPLED":
-            strength = node.inputs["Emission Strength"]
-            colour = node.inputs["Emission Color"]
-            if (strength.is_linked or strength.default_value > 0) and \
-                    (colour.is_linked or max(colour.default_value[:3]) > 0):
-                return True
-        elif node.type == "EMISSION":
-            strength = node.inputs["Strength"]
-            if strength.is_linked or strength.default_value > 0:
-                return True
-    return False
-
-
 def emitter_names(names: dict[int, str]) -> list[str]:
     """The objects of the index map that have an emissive material in any slot."""
     emitters = []
     for name in names.values():
         obj = bpy.data.objects[name]
-        if any(is_emissive(slot.material) for slot in obj.material_slots):
+        if any(emits(slot.material) for slot in obj.material_slots):
             emitters.append(name)
     return sorted(emitters)
 

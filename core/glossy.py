@@ -45,8 +45,11 @@ def redirect(geometry: PatchGeometry, lights: DirectLights, lamp_light: np.ndarr
     p = len(patches)
     taken, landed = np.zeros((p, 3)), np.zeros((p, 3))
     glossy = np.flatnonzero((patches.layer >= 0) & (lamp_light.max(axis=1) > 0))
-    glossy = glossy[[not patches.layers[patches.layer[i]].plain for i in glossy]] if len(glossy) else glossy
     if len(glossy) == 0 or not patches.layers:
+        return Redirected(taken, landed)
+    plain = np.array([layer.plain for layer in patches.layers])
+    glossy = glossy[~plain[patches.layer[glossy]]]
+    if len(glossy) == 0:
         return Redirected(taken, landed)
     weights, towards = arrivals(lights, patches.centres[glossy], patches.normals[glossy])
     if weights.shape[1] == 0:
