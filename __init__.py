@@ -6,37 +6,43 @@ Importing this package outside Blender imports nothing heavy (never ``bpy``), so
 """
 
 __version__ = "0.1.0"
+# The name Blender knows the add-on by ("bl_ext.<repo>.goral" for an installed extension):
+# what its preferences are filed under. The copy loaded as ``goral`` is told it.
+addon_name = __name__
 
 
 def register() -> None:
-    _importable_as_goral()
-    from . import addon
+    import importlib
 
-    addon.register()
+    _importable_as_goral()
+    goral = importlib.import_module("goral")
+    goral.addon_name = __name__
+    importlib.import_module("goral.addon").register()
 
 
 def unregister() -> None:
-    from . import addon
+    import sys
 
-    addon.unregister()
+    sys.modules["goral.addon"].unregister()
     _forget_goral_name()
 
 
 def _importable_as_goral() -> None:
-    """Let these files import as ``goral`` too, inside Blender.
+    """Let these files import as ``goral`` too, inside Blender, and run the add-on from there.
 
     Blender loads the extension as ``bl_ext.<repo>.goral``, a name that exists nowhere
-    else; jobs sent to a farm are pickled by module name, and workers (and the Dask
-    scheduler, which unpickles task graphs) know Goral only as ``goral``. A finder for
-    that one name makes ``import goral`` load these same files under it, and the bake
-    submits jobs from that copy.
+    else; jobs and the scene sent to a farm are pickled by module name, and workers (and
+    the Dask scheduler, which unpickles task graphs) know Goral only as ``goral``. A
+    finder for that one name, ahead of any other, makes ``import goral`` load these same
+    files under it; ``register`` then registers the add-on from that copy, so every
+    module it uses is a ``goral.*`` one.
     """
     import importlib.abc
     import importlib.util
     import sys
     from pathlib import Path
 
-    if __name__ == "goral" or importlib.util.find_spec("goral") is not None:
+    if __name__ == "goral":
         return
     folder = Path(__file__).resolve().parent
 
@@ -49,7 +55,7 @@ def _importable_as_goral() -> None:
 
     finder = GoralFinder()
     finder.goral_folder = folder
-    sys.meta_path.append(finder)
+    sys.meta_path.insert(0, finder)
 
 
 def _forget_goral_name() -> None:
@@ -60,8 +66,10 @@ def _forget_goral_name() -> None:
     from pathlib import Path
 
     folder = Path(__file__).resolve().parent
+    if __name__ == "goral":
+        return
     sys.meta_path[:] = [f for f in sys.meta_path if getattr(f, "goral_folder", None) != folder]
     for name in [n for n in sys.modules if n == "goral" or n.startswith("goral.")]:
         module_file = getattr(sys.modules[name], "__file__", None) or ""
-        if __name__ != "goral" and Path(module_file).resolve().is_relative_to(folder):
+        if Path(module_file).resolve().is_relative_to(folder):
             del sys.modules[name]

@@ -74,6 +74,7 @@ class BakeOptions:
     workers: int | None = None
     tls_dir: Path | None = None
     timeout: float = 60.0
+    worker_memory: str = "4GiB"                    # per worker of a local farm
 
 
 def check_paths(options: BakeOptions) -> Path:
@@ -165,7 +166,8 @@ def runner(options: BakeOptions):
         return contextlib.nullcontext(core_bake.run_here)
     from ..farm.session import OnDemandFarm
 
-    return OnDemandFarm(options.scheduler, options.workers, options.tls_dir, options.timeout)
+    return OnDemandFarm(options.scheduler, options.workers, options.tls_dir, options.timeout,
+                        options.worker_memory)
 
 
 def _stage_done(progress, stage: str) -> None:

@@ -1,24 +1,29 @@
-"""Goral's add-on preferences: where bakes run (in Blender, or on a remote farm) and the
-form-factor cache; and Test Connection, which lists the farm's workers."""
+"""Goral's add-on preferences: where bakes run (in Blender, on local worker processes, or
+on a remote farm) and the form-factor cache; and Test Connection, which lists the farm's
+workers."""
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
+import sys
 import urllib.parse
 from pathlib import Path
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, StringProperty
+from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..core.cache import DEFAULT_LIMIT
 from ..core.errors import FarmError, GoralError
 
 # The add-on's module name: "bl_ext.<repository>.goral" as an extension, "goral" when
 # registered from the package directly (tests, scripts).
-ADDON = __package__.rpartition(".")[0]
+ADDON = sys.modules[__package__.rpartition(".")[0]].addon_name
 
 FARMS = [
-    ("HERE", "In Blender", "Run the bake's jobs on this computer's cores, inside Blender"),
+    ("HERE", "In Blender", "Run the bake's jobs inside Blender, in a thread beside the interface"),
+    ("LOCAL", "Local Workers", "Run the heavy stages on worker processes on this computer, started for "
+                               "each bake and stopped after it (about a second to start)"),
     ("REMOTE", "Remote Farm", "Send the jobs to a Dask scheduler started with `goral scheduler`, "
                               "whose workers run the same Goral"),
 ]
@@ -29,6 +34,12 @@ class GoralPreferences(bpy.types.AddonPreferences):
 
     farm: EnumProperty(name="Run Bakes", items=FARMS, default="HERE",
                        description="Where the heavy stages of a bake run")
+    local_workers: IntProperty(name="Workers", default=0, min=0, soft_max=64,
+                               description="How many worker processes, one thread each "
+                                           "(0: one per core Blender may use)")
+    worker_memory: FloatProperty(name="Memory per Worker", default=4.0, min=0.5, soft_max=64.0, precision=1,
+                                 description="Gibibytes each worker may hold before Dask pauses it "
+                                             "(Blender needs memory of its own too)")
     scheduler: StringProperty(name="Scheduler", default="",
                               description="Address of the farm's scheduler, such as tls://render-01:8786")
     tls_dir: StringProperty(name="Certificates", subtype="DIR_PATH", default="",
@@ -47,7 +58,11 @@ class GoralPreferences(bpy.types.AddonPreferences):
         layout.use_property_split = True
         layout.use_property_decorate = False
         layout.prop(self, "farm", expand=True)
-        if self.farm == "REMOTE":
+        if self.farm == "LOCAL":
+            layout.prop(self, "local_workers")
+            layout.prop(self, "worker_memory", text="Memory per Worker (GiB)")
+            layout.operator("goral.test_farm", icon="LINKED")
+        elif self.farm == "REMOTE":
             layout.prop(self, "scheduler")
             layout.prop(self, "tls_dir")
             layout.prop(self, "timeout")
@@ -69,6 +84,12 @@ def farm_options(context=None) -> dict:
     prefs = get(context)
     if prefs is None or prefs.farm == "HERE":
         return {"workers": 0, "scheduler": None, "tls_dir": None}
+    if prefs.farm == "LOCAL":
+        from ..core.bake import usable_cores
+
+        check_bundled_farm()
+        return {"workers": prefs.local_workers or usable_cores(), "scheduler": None, "tls_dir": None,
+                "worker_memory": f"{prefs.worker_memory:g}GiB"}
     address = prefs.scheduler.strip()
     if not address:
         raise GoralError("Remote Farm is chosen but no scheduler is set: enter its address in "
@@ -122,39 +143,62 @@ def _loopback(address: str) -> bool:
 
 
 class GORAL_OT_test_farm(bpy.types.Operator):
-    """Connect to the farm and list its workers, their Goral and threads"""
+    """Start or reach the farm and list its workers, their Goral and threads"""
 
     bl_idname = "goral.test_farm"
     bl_label = "Test Connection"
 
     def execute(self, context):
         from ..farm.runner import code_fingerprint
-        from ..farm.session import _connect
 
         try:
             options = farm_options(context)
-            if options["scheduler"] is None:
+            if options["workers"] == 0:
                 self.report({"INFO"}, "bakes run in Blender: there is no farm to test")
                 return {"FINISHED"}
-            client = _connect(options["scheduler"], options["tls_dir"], timeout=min(options["timeout"], 10.0))
+            with _farm_client(options) as (client, where):
+                workers = client.scheduler_info()["workers"]
+                versions = client.run(code_fingerprint)
         except GoralError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        try:
-            workers = client.scheduler_info()["workers"]
-            versions = client.run(code_fingerprint)
-        except (OSError, FarmError) as error:
+        except OSError as error:
             self.report({"ERROR"}, f"the scheduler answered, but asking its workers failed: {error}")
             return {"CANCELLED"}
-        finally:
-            client.close()
         mine = code_fingerprint()
         for address, info in sorted(workers.items()):
             theirs = tuple(versions.get(address, ("?", "?")))
             same = "same Goral" if theirs == mine else f"OTHER Goral {theirs[0]} ({theirs[1]})"
             self.report({"INFO"}, f"{info.get('name', address)}: {info.get('nthreads', '?')} threads, {same}")
-        self.report({"INFO"}, f"{len(workers)} workers at {options['scheduler']}")
+        self.report({"INFO"}, f"{len(workers)} workers {where}")
         return {"FINISHED"}
+
+
+@contextlib.contextmanager
+def _farm_client(options: dict):
+    """A client of the farm these options name, and where it is: the remote scheduler, or
+    a local farm started for the test (and stopped after it) with all its workers joined."""
+    from ..farm.local import LocalFarm
+    from ..farm.session import _connect
+
+    if options["scheduler"] is not None:
+        client = _connect(options["scheduler"], options["tls_dir"], timeout=min(options["timeout"], 10.0))
+        try:
+            yield client, f"at {options['scheduler']}"
+        finally:
+            client.close()
+        return
+    with LocalFarm(options["workers"], memory_limit=options["worker_memory"]) as local:
+        client = _connect(local.address, None, timeout=30.0)
+        try:
+            try:
+                client.wait_for_workers(local.workers, timeout=60.0)
+            except TimeoutError:
+                raise FarmError(f"not all {local.workers} local workers started within 60 s: "
+                                "ask for fewer, or run bakes In Blender") from None
+            yield client, "on this computer, started for the test and stopped"
+        finally:
+            client.close()
 
 
 classes = (GoralPreferences, GORAL_OT_test_farm)

@@ -2,7 +2,9 @@
 
 Workers are explicit ``python -m goral worker`` subprocesses connected over
 ``tcp://127.0.0.1``, never multiprocessing children: inside Blender, spawning re-runs
-the main script, and a script that imports bpy fails in the child.
+the main script, and a script that imports bpy fails in the child. Inside Blender the
+interpreter is Blender's bundled Python, which knows neither the installed extension
+nor the wheels it ships: ``child_environment`` hands them over.
 """
 
 from __future__ import annotations
@@ -88,10 +90,28 @@ class LocalFarm:
         self._folder.cleanup()
 
     def _spawn(self, arguments: list[str], log: Path) -> subprocess.Popen:
-        environment = {**os.environ, **ONE_THREAD}
+        environment = child_environment()
         with open(log, "wb") as output:
             return subprocess.Popen([self.python, "-m", "goral", *arguments], stdout=output,
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=environment)
+
+
+def child_environment() -> dict[str, str]:
+    """The environment of the farm's processes: one BLAS thread each, and ``import goral``
+    finding these same files and the packages this process imports.
+
+    An installed extension lives in a folder named ``goral`` that is on no path (Blender
+    imports it as ``bl_ext.<repo>.goral``), and its wheels sit in a site-packages folder
+    Blender adds to ``sys.path`` at start-up; a child Python sees neither by itself. So the
+    folder holding this package comes first, then this process's site-packages folders.
+    """
+    package = Path(__file__).resolve().parents[1]
+    paths = [str(package.parent)] if package.name == "goral" else []
+    paths += [entry for entry in sys.path if Path(entry).name in ("site-packages", "dist-packages")]
+    inherited = os.environ.get("PYTHONPATH")
+    if inherited:
+        paths.append(inherited)
+    return {**os.environ, **ONE_THREAD, "PYTHONPATH": os.pathsep.join(dict.fromkeys(paths))}
 
 
 def _wait_for_file(path: Path, process: subprocess.Popen) -> str:

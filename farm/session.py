@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import asyncio
-import os
 from contextlib import contextmanager
 from pathlib import Path
 
 from ..core.errors import FarmError
+from ..core.bake import usable_cores
 from .local import LocalFarm
 from .runner import DaskRunner, check_workers
 
@@ -24,7 +24,7 @@ def farm_runner(scheduler: str | None = None, workers: int | None = None, tls_di
 
     local = None
     if scheduler is None:
-        local = LocalFarm(workers or os.cpu_count() or 1, memory_limit=memory_limit)
+        local = LocalFarm(workers or usable_cores(), memory_limit=memory_limit)
         scheduler = local.start()
     client = None
     try:
@@ -86,8 +86,9 @@ class OnDemandFarm:
     which is then started once (locally, or by connecting to ``scheduler``) and reused."""
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None,
-                 tls_dir: Path | None = None, timeout: float = 60.0):
-        self.options = dict(scheduler=scheduler, workers=workers, tls_dir=tls_dir, timeout=timeout)
+                 tls_dir: Path | None = None, timeout: float = 60.0, memory_limit: str = "4GiB"):
+        self.options = dict(scheduler=scheduler, workers=workers, tls_dir=tls_dir, timeout=timeout,
+                            memory_limit=memory_limit)
         self.always = scheduler is not None or workers is not None
         self._context = None
         self._runner = None

@@ -32,6 +32,15 @@ bpy.context.scene.goral.quality = "DRAFT"
 found["bake"] = sorted(bpy.ops.goral.bake())
 found["coloured"] = sorted(o.name for o in bpy.context.scene.objects
                            if o.type == "MESH" and "Goral" in o.data.color_attributes)
+prefs = bpy.context.preferences.addons[found["enabled"][0]].preferences
+prefs.farm, prefs.local_workers, prefs.worker_memory = "LOCAL", 2, 1.0
+found["farm_bake"] = sorted(bpy.ops.goral.bake())
+import subprocess
+local = sys.modules["goral.farm.local"]          # the add-on runs from its copy named goral
+found["worker_goral"] = subprocess.run([sys.executable, "-c", "import goral, dask; print(goral.__file__)"],
+                                       env=local.child_environment(), capture_output=True, text=True,
+                                       timeout=60).stdout.strip()
+prefs.farm = "HERE"
 repo = next(r for r in bpy.context.preferences.extensions.repos if r.module == "user_default")
 site = os.path.join(os.path.dirname(repo.directory), ".local", "lib",
                     "python{}.{}".format(*sys.version_info[:2]), "site-packages")
@@ -95,7 +104,9 @@ def test_install_from_disk_enable_bake_disable_remove_leaves_nothing(extension_z
     assert done.returncode == 0 and lines, done.stdout[-3000:] + done.stderr[-3000:]
     found = json.loads(lines[-1][len("RESULT "):])
     assert found["install"] == ["FINISHED"] and found["enabled"] == ["bl_ext.user_default.goral"]
-    assert found["bake"] == ["FINISHED"]
+    assert found["bake"] == ["FINISHED"] and found["farm_bake"] == ["FINISHED"]
+    # Local workers import the installed extension under the name goral, not the development copy.
+    assert found["worker_goral"] == str(user / "extensions" / "user_default" / "goral" / "__init__.py")
     assert set(found["coloured"]) >= {"Floor", "Ceiling", "Tall Block", "Short Block"}
     for module in ("embreex", "dask", "distributed", "cryptography", "numba", "scipy", "threadpoolctl"):
         assert module in found["wheels"], module                       # what Blender installed
@@ -118,7 +129,7 @@ found["dask"] = importlib.metadata.version("dask")
 bpy.ops.wm.open_mainfile(filepath=scene_path, load_ui=False)
 bpy.context.scene.goral.quality = "DRAFT"
 found["bake"] = sorted(bpy.ops.goral.bake())
-preferences = sys.modules["bl_ext.user_default.goral.addon.preferences"]
+preferences = sys.modules["goral.addon.preferences"]
 preferences.check_bundled_farm()                 # Goral's own Dask is the one loaded: no error
 real = importlib.metadata.version
 importlib.metadata.version = lambda name: "2099.1.0" if name == "dask" else real(name)

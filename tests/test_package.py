@@ -97,12 +97,13 @@ def test_extension_builds_installs_enables_and_disables_in_blender(tmp_path):
         " repo='user_default', enable_on_install=True)\n"
         "assert result == {'FINISHED'}, result\n"
         "assert key in bpy.context.preferences.addons, list(bpy.context.preferences.addons.keys())\n"
-        "assert key + '.addon' in sys.modules\n"
+        # The add-on runs from the installed files, under the name goral its farm jobs use.
+        "assert sys.modules['goral.addon'].__file__.startswith(sys.argv[-1]), sys.modules['goral.addon'].__file__\n"
         "addon_utils.disable(key, default_set=True)\n"
         "assert key not in bpy.context.preferences.addons\n"
     )
     env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender_user")}
     result = subprocess.run(
-        [sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", script, str(tmp_path / "blender_user")], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
     )
     assert result.returncode == 0, result.stdout + result.stderr

@@ -285,6 +285,53 @@ def test_a_remote_farm_is_refused_while_online_access_is_off_and_named_when_unre
         goral.register()
 
 
+def goral_children() -> list[str]:
+    """Command lines of this process's goral scheduler and worker children still running."""
+    import psutil
+
+    found = []
+    for child in psutil.Process().children(recursive=True):
+        try:
+            found.append(" ".join(child.cmdline()))
+        except psutil.Error:                           # ended (or a zombie being reaped) meanwhile
+            pass
+    return [line for line in found if "goral" in line]
+
+
+def test_local_workers_are_listed_bake_the_same_colours_and_are_gone_after(cornell):
+    """Preferences → Local Workers: Test Connection starts and lists them; a bake runs its
+    stages on them while the UI polls, gives the colours a bake in Blender gives, and
+    stops them when it ends."""
+    from goral.addon import preferences
+
+    assert bpy.ops.goral.bake() == {"FINISHED"}
+    in_blender = attributes(cornell)
+    goral.unregister()
+    bpy.ops.preferences.addon_enable(module="goral")
+    try:
+        prefs = preferences.get()
+        prefs.farm, prefs.local_workers, prefs.worker_memory = "LOCAL", 2, 1.0
+        tester = FakeOperator()
+        assert preferences.GORAL_OT_test_farm.execute(tester, bpy.context) == {"FINISHED"}
+        listed = [message for _, message in tester.reports]
+        assert sum("1 threads, same Goral" in line for line in listed) == 2, listed
+        assert "2 workers on this computer" in listed[-1]
+        operator, seen = FakeOperator(), []
+        assert operators.start(operator, bpy.context)
+        outcome = {"RUNNING_MODAL"}
+        while outcome == {"RUNNING_MODAL"}:
+            seen.append(sum(" worker " in line for line in goral_children()))
+            outcome = operators.GORAL_OT_bake.modal(operator, bpy.context, SimpleNamespace(type="TIMER"))
+            time.sleep(0.02)
+        assert outcome == {"FINISHED"} and max(seen) == 2
+        assert attributes(cornell) == in_blender
+        assert not goral_children()
+    finally:
+        preferences.get().farm = "HERE"
+        bpy.ops.preferences.addon_disable(module="goral")
+        goral.register()
+
+
 def test_the_bake_hooked_into_materials_reaches_gltf_as_color_0(cornell, tmp_path):
     """Blender's bundled glTF exporter carries the Goral attribute, fed to Base Color by
     Use Bake in Materials, as COLOR_0; read back from the file, it is the bake."""

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from goral.core import render
-from goral.core.bake import BakeSettings, bake, form_factor_matrix, run_here
+from goral.core.bake import BakeSettings, bake, form_factor_matrix, run_here, usable_cores
 from goral.core.errors import FarmError
 from goral.core.formfactors import FormFactorSettings
 from goral.core.geometry import PatchGeometry
@@ -402,7 +402,7 @@ def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_for_big_one
                       progress=lambda stage, done, total: seen.append(goral_children()))
         F = result.form_factors
     workers = [line for line in seen[-1] if " worker " in line]
-    assert len(workers) == (os.cpu_count() or 1)  # one worker per core, started for the stage
+    assert len(workers) == usable_cores()  # one worker per usable core, started for the stage
     assert np.array_equal(F, expected.F) and np.array_equal(result.corner_radiance, expected.corner_radiance)
     for _ in range(50):  # torn down with the runner
         if not goral_children():
