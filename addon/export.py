@@ -110,10 +110,16 @@ def _export_objects(depsgraph, reader, textures, texture_index, layer_index, sam
                 texture_index[image.name] = len(textures)
                 textures.append(image_pixels(image, config))
                 sampling.append(part["samplings"][image.name])
-        part["face_texture"] = np.array([texture_index[name] if name else -1 for name in part.pop("texture_names")],
-                                        np.int64)
-        part["face_layer"] = np.array([-1 if layer is None else layer_index.setdefault(layer, len(layer_index))
-                                       for layer in part.pop("face_layers")], np.int64)
+        slot_texture = np.array([texture_index[name] if name else -1 for name in part.pop("slot_textures")],
+                                np.int64)
+        slot_layer = np.full(len(slot_texture), -1, np.int64)
+        used, first = np.unique(part["material_index"], return_index=True)
+        layers = part.pop("slot_layers")
+        for slot in used[np.argsort(first)]:              # numbered in the order faces meet them
+            if layers[slot] is not None:
+                slot_layer[slot] = layer_index.setdefault(layers[slot], len(layer_index))
+        part["face_texture"] = slot_texture[part["material_index"]]
+        part["face_layer"] = slot_layer[part["material_index"]]
         f, c = len(part["rho"]), len(part["corner_vertices"])
         key = f"{instance.parent.name}/{obj.name}" if instance.is_instance and instance.parent else obj.name
         objects.append(ExportedObject(key, original, range(face_offset, face_offset + f),
@@ -193,7 +199,11 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
             all_uv = _get(layer.uv, "vector", loops * 2, np.float64).reshape(loops, 2)
             uv[chosen] = all_uv[chosen]
     world = local @ matrix[:3, :3].T + matrix[:3, 3]
-    painted = np.array([surfaces[i].painted is not None for i in material_index], bool)
+    # Per-slot tables, looked up per face: no Python loop over the faces.
+    slot_rho = np.array([s.rho for s in surfaces], float).reshape(-1, 3)
+    slot_emission = np.array([s.emission for s in surfaces], float).reshape(-1, 3)
+    slot_two_sided = np.array([s.two_sided for s in surfaces], bool)
+    slot_painted = np.array([s.painted is not None for s in surfaces], bool)
     colour = np.zeros((loops, 3))
     for slot, surface in enumerate(surfaces):
         if surface.painted is not None:
@@ -202,14 +212,12 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
     return {
         "vertices": world, "corner_vertices": loop_vertex[loop_of_corner],
         "face_starts": np.concatenate([[0], np.cumsum(totals)]),
-        "rho": np.array([surfaces[i].rho for i in material_index], float).reshape(p, 3),
-        "emission": np.array([surfaces[i].emission for i in material_index], float).reshape(p, 3),
-        "surface": _smooth_surfaces(mesh, p, loops),
-        "two_sided": np.array([surfaces[i].two_sided for i in material_index], bool).reshape(p),
+        "rho": slot_rho[material_index], "emission": slot_emission[material_index],
+        "surface": _smooth_surfaces(mesh, p, loops, totals),
+        "two_sided": slot_two_sided[material_index],
         "uv": uv[loop_of_corner],
-        "texture_names": [names[i] for i in material_index],
-        "face_layers": [surfaces[i].layer for i in material_index],
-        "face_painted": painted, "corner_colour": colour[loop_of_corner],
+        "slot_textures": names, "slot_layers": [s.layer for s in surfaces],
+        "face_painted": slot_painted[material_index], "corner_colour": colour[loop_of_corner],
         "images": [s.texture for s in surfaces if s.texture is not None],
         "samplings": {s.texture.name: s.sampling for s in surfaces if s.texture is not None},
         "loop_of_corner": loop_of_corner, "local_positions": local,
@@ -232,7 +240,7 @@ def _polygon_order(starts: np.ndarray, totals: np.ndarray, mirrored: bool) -> np
 COPLANAR = 1e-6
 
 
-def _smooth_surfaces(mesh, p: int, loops: int) -> np.ndarray:
+def _smooth_surfaces(mesh, p: int, loops: int, totals: np.ndarray) -> np.ndarray:
     """Surface id per face: smooth faces joined across edges that are not sharp, and flat
     faces joined to flat neighbours in the same plane (a flat-shaded wall cut into faces
     is one surface: its corners share the light, as they share one normal)."""
@@ -243,7 +251,6 @@ def _smooth_surfaces(mesh, p: int, loops: int) -> np.ndarray:
     if "sharp_edge" in mesh.attributes:
         mesh.attributes["sharp_edge"].data.foreach_get("value", sharp)
     loop_edge = _get(mesh.loops, "edge_index", loops, np.int64)
-    totals = _get(mesh.polygons, "loop_total", p, np.int64)
     face_of_loop = np.repeat(np.arange(p), totals)
     order = np.argsort(loop_edge, kind="stable")
     edge_sorted, face_sorted = loop_edge[order], face_of_loop[order]
