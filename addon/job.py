@@ -155,9 +155,11 @@ class BakeJob:
     job boundary: jobs already running finish, no later one starts.
     """
 
-    def __init__(self, prepared: Prepared, reuse: core_bake.Bake | None = None):
+    def __init__(self, prepared: Prepared, reuse: core_bake.Bake | None = None, live: bool = True):
         self.prepared = prepared
         self.reuse = reuse
+        self.live = live                    # send the live preview (a script's bake has no viewport to show it)
+        self.showing = ""                   # what the live preview shows now
         self.progress = Progress()
         self.result: core_bake.Bake | None = None
         self.scene_name = ""
@@ -207,7 +209,7 @@ class BakeJob:
             with runner(self.prepared.options) as run:        # this process, or the farm
                 result = core_bake.bake(self.prepared.exported.scene, self.prepared.settings, run=run,
                                         progress=self._tick, cache=self.prepared.cache, reuse=self.reuse,
-                                        preview=self._preview)
+                                        preview=self._preview if self.live else None)
             if self._stop.is_set():
                 raise Cancelled
             self._messages.put(("done", result))

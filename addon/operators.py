@@ -35,7 +35,7 @@ class BakeSteps:
         prepared = _prepare(self, context)
         if prepared is None:
             return {"CANCELLED"}
-        work = job.BakeJob(prepared, self.reuse(context))
+        work = job.BakeJob(prepared, self.reuse(context), live=False)
         work._run()                     # the same code path as the worker thread, here
         return _finish(self, context, work, work.poll())
 
@@ -63,10 +63,10 @@ class BakeSteps:
                 work.progress = value
         previews = [value for kind, value in messages if kind == "preview"]
         if previews:                                   # the newest only: what the light looks like now
-            what, radiance = previews[-1]
+            work.showing, radiance = previews[-1]
             with job.own_writes():
                 writeback.show_preview(job.receiving(work.prepared), radiance, work.preview_saved)
-        _status(context, work.progress.text())
+        _status(context, work.progress.text() + (f" · viewport: {work.showing}" if work.showing else ""))
         _redraw(context)
         return {"RUNNING_MODAL"}
 

@@ -33,6 +33,8 @@ class GORAL_PT_radiosity(RenderPanel, bpy.types.Panel):
             row = layout.row(align=True)
             row.progress(factor=work.progress.fraction, type="BAR", text=work.progress.text())
             row.operator("goral.cancel", text="", icon="CANCEL")
+            if work.showing:
+                layout.label(text=f"Preview: {work.showing}", icon="SHADING_SOLID")
         else:
             row = layout.row(align=True)
             row.scale_y = 1.5

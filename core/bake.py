@@ -430,10 +430,10 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
                            settings.form_factors.seed)
     reflected = (np.maximum(_direct_reflectance(patches, patch_lights) * direct - sent.taken, 0.0)
                  + patches.rho * sent.landed)
-    if preview is not None:
-        preview("direct light", _corner_preview(patches, direct + sent.landed))
     emitted = reflected if transported else own + reflected
-    solution = solve_blocks(settings.solver, matrix, patches.rho, emitted, patches.areas, settings.tolerance)
+    on_sweep = _bounce_previews(preview, patches, direct + sent.landed, settings.solver, matrix, emitted)
+    solution = solve_blocks(settings.solver, matrix, patches.rho, emitted, patches.areas, settings.tolerance,
+                            on_sweep)
     if transported:  # solved for the reflected light only; emitters add their own
         solution = replace(solution, radiosity=solution.radiosity + own)
     emitted = own + reflected
@@ -488,6 +488,33 @@ def _node_direct(geometry, scene, exact_faces, found, settings: BakeSettings, ru
         return lamps, lamps
     others = lighting.DirectLights(Lamps.none(), scene.area_emitters, exact_faces, scene.sky, rays)
     return lamps, lamps + gather.direct(geometry, others, found, seed, run)
+
+
+# The live preview shows a new bounce at most this often (seconds): each costs a pass
+# over the corners here and a write-back in Blender.
+PREVIEW_SECONDS = 0.25
+
+
+def _bounce_previews(preview, patches: Patches, arriving: np.ndarray, solver: str, matrix: BlockMatrix,
+                     emitted: np.ndarray):
+    """The live preview while the light bounces: the direct light now; then, for Jacobi,
+    what each sweep has gathered (returned as its ``on_sweep``), at most every
+    PREVIEW_SECONDS; a direct solver has no sweeps, so its one bounce (F·E, one product)
+    is shown before it starts. None without a preview."""
+    if preview is None:
+        return None
+    preview("direct light", _corner_preview(patches, arriving))
+    if solver != "jacobi":
+        preview("one bounce", _corner_preview(patches, arriving + matrix.product(emitted)))
+        return None
+    shown = [-np.inf]
+
+    def on_sweep(sweep: int, gathered: np.ndarray) -> None:
+        if time.perf_counter() - shown[0] >= PREVIEW_SECONDS:
+            preview(f"{sweep} bounce{'s' if sweep > 1 else ''}", _corner_preview(patches, arriving + gathered))
+            shown[0] = time.perf_counter()
+
+    return on_sweep
 
 
 def _corner_preview(patches: Patches, irradiance: np.ndarray) -> np.ndarray:

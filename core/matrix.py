@@ -117,16 +117,17 @@ class BlockMatrix:
 
 
 def solve(method: str, matrix: BlockMatrix, rho: np.ndarray, emitted: np.ndarray, areas: np.ndarray,
-          tolerance: float):
+          tolerance: float, on_sweep=None):
     """Solve B = E + ρ·F·B with F in blocks: Jacobi next to the blocks (only B travels),
-    LU as one job per colour band, the sequential methods as one job where F is gathered."""
+    LU as one job per colour band, the sequential methods as one job where F is gathered.
+    ``on_sweep(k, F·B)`` is called after each Jacobi sweep (see ``solvers.jacobi``)."""
     from . import solvers
 
     if method not in solvers.METHODS:
         solvers.solve(method, np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((0, 3)))  # names the valid ones
     run = matrix.run
     if method == "jacobi":
-        B, iterations = solvers.jacobi(matrix.product, rho, emitted, tolerance)
+        B, iterations = solvers.jacobi(matrix.product, rho, emitted, tolerance, on_sweep=on_sweep)
     elif method == "lu":
         bands = run(solve_band_lu, [(rho[:, band], emitted[:, band], *matrix.handles) for band in range(3)])
         B, iterations = np.stack(bands, axis=1), 1

@@ -81,12 +81,18 @@ def _jacobi(F, rho, emitted, areas, tolerance, max_iterations, preview):
     return jacobi(F.__matmul__, rho, emitted, tolerance, max_iterations)
 
 
-def jacobi(product, rho, emitted, tolerance, max_iterations=None):
-    """Jacobi sweeps B ← E + ρ·F·B, with F·X given as ``product(X)`` (so F may live elsewhere)."""
+def jacobi(product, rho, emitted, tolerance, max_iterations=None, on_sweep=None):
+    """Jacobi sweeps B ← E + ρ·F·B, with F·X given as ``product(X)`` (so F may live elsewhere).
+
+    Sweep k gathers light that has bounced k times; ``on_sweep(k, F·B)`` sees what it
+    gathered (the light arriving at each patch so far), for a live preview."""
     B = emitted.copy()
     limit = max_iterations or 10_000
     for sweep in range(1, limit + 1):
-        new = emitted + rho * product(B)
+        gathered = product(B)
+        if on_sweep is not None:
+            on_sweep(sweep, gathered)
+        new = emitted + rho * gathered
         change = np.abs(new - B).max()
         B = new
         if change <= tolerance * max(np.abs(B).max(), 1e-300):

@@ -251,6 +251,7 @@ def test_the_live_preview_shows_the_light_so_far_and_is_gone_after(cornell):
             == {"RUNNING_MODAL"}, operator.reports
         time.sleep(0.01)
     assert floor.color_attributes.active_color.name == "Goral Preview"
+    assert job.running.showing in ("direct light", "one bounce")      # the panel and status bar say which
     preview = np.empty(len(floor.loops) * 4, np.float32)
     floor.color_attributes["Goral Preview"].data.foreach_get("color", preview)
     assert preview.reshape(-1, 4)[:, :3].max() > 0                 # lit already

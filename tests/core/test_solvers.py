@@ -96,3 +96,36 @@ def test_unknown_solver_lists_the_valid_ones(cornell_system):
 def test_shapes_are_checked():
     with pytest.raises(ValueError, match="got"):
         solvers.solve("lu", np.zeros((3, 3)), np.zeros((2, 3)), np.zeros((3, 3)))
+
+
+def test_the_live_preview_adds_one_bounce_per_jacobi_sweep_as_in_a_furnace(monkeypatch):
+    """In a closed furnace of emission L and reflectance ρ, the light after the direct
+    light and k bounces shows L·(1 + ρ + … + ρ^(k+1)) everywhere; the sweeps of the
+    sparse method's Jacobi solve are those bounces, each shown as it ends."""
+    import goral.core.bake as core_bake
+
+    monkeypatch.setattr(core_bake, "PREVIEW_SECONDS", 0.0)
+    rho, emission = 0.6, 1.5
+    shown = []
+    result = bake(furnace_box(rho=rho, emission=emission),
+                  BakeSettings(patch_size=0.25, method="sparse", tolerance=1e-6, gather_rays=0),
+                  preview=lambda what, corners: shown.append((what, corners.copy())))
+    names = [what for what, _ in shown]
+    assert names[0] == "direct light" and names[-1] == "solved"
+    assert names[1:4] == ["1 bounce", "2 bounces", "3 bounces"]
+    for k, (_, corners) in enumerate(shown[:-1]):
+        expected = emission * sum(rho ** j for j in range(k + 2))
+        assert np.allclose(corners, expected, rtol=1e-3), (k, corners.min(), corners.max(), expected)
+    assert np.allclose(shown[-1][1], emission / (1 - rho), rtol=1e-3)
+    assert len(shown) - 2 == result.solution.iterations
+
+
+def test_a_direct_solve_previews_the_first_bounce_before_it_starts():
+    rho, emission = 0.5, 1.0
+    shown = []
+    bake(furnace_box(rho=rho, emission=emission), BakeSettings(patch_size=0.25, solver="lu", gather_rays=0),
+         preview=lambda what, corners: shown.append((what, corners.copy())))
+    assert [what for what, _ in shown] == ["direct light", "one bounce", "solved"]
+    # Emitters' light reaches the others through F here: no lamps, so direct light shows L alone.
+    for (_, corners), expected in zip(shown, [emission, emission * (1 + rho), emission / (1 - rho)]):
+        assert np.allclose(corners, expected, rtol=2e-3), (corners.min(), corners.max(), expected)
