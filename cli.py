@@ -17,6 +17,16 @@ EXIT_OK = 0
 EXIT_USAGE = 2
 EXIT_FARM = 3
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143          # 128 + SIGTERM, as a shell reports a process it ended
+
+
+class Terminated(BaseException):
+    """SIGTERM (a render manager or ``kill``): unwinds like Ctrl-C, so every farm process
+    and temporary file the bake made is gone before it exits."""
+
+
+def _terminate(signum, frame):
+    raise Terminated
 
 
 @dataclass(frozen=True)
@@ -200,6 +210,7 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
                         "detail into a 'Goral Baked' collection and hide the originals from render")
     parser.add_argument("--report", type=Path, metavar="REPORT.json", help="write a JSON report on success")
     parser.add_argument("--quiet", action="store_true", help="no progress, only warnings and errors")
+    parser.add_argument("--verbose", action="store_true", help="also show the farm's (Dask's) own log lines")
 
 
 def _run_bake(args: argparse.Namespace) -> int:
@@ -207,6 +218,14 @@ def _run_bake(args: argparse.Namespace) -> int:
     from .farm.services import keep_freed_memory
 
     keep_freed_memory()  # this process does the in-process stages
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
+    from .farm import session
+
+    session.quiet_logs = not args.verbose
 
     if args.aa is not None and args.aa < 1:
         raise GoralError(f"--aa must be at least 1, got {args.aa}")
@@ -413,3 +432,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{parser.prog}: error: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Terminated:
+        print(f"{parser.prog}: error: terminated (SIGTERM); nothing was written", file=sys.stderr)
+        return EXIT_TERMINATED

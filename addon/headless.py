@@ -82,6 +82,8 @@ def check_paths(options: BakeOptions) -> Path:
     source = options.input
     if source.suffix.lower() != ".blend":
         raise UsageError(f"{source} is not a .blend file: give a Blender scene to bake")
+    if source.is_dir():
+        raise UsageError(f"{source} is a folder, not a .blend file: give the scene inside it")
     if not source.is_file():
         raise UsageError(f"{source} does not exist: check the path")
     output = options.output or source.with_name(f"{source.stem}_baked.blend")
@@ -91,6 +93,18 @@ def check_paths(options: BakeOptions) -> Path:
         if path.suffix.lower() not in {".exr", ".png"}:
             raise UsageError(f"--render {path}: use a .exr (linear radiance) or .png (display) path")
     return output
+
+
+def open_blend(path: Path) -> None:
+    """Open the scene to bake; a file Blender cannot read is a bad input, named with why."""
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
+    except RuntimeError as error:
+        # Blender's message is "Error: <why>" plus context lines; the first says it.
+        why = next((line.strip() for line in str(error).splitlines() if line.strip()), "unreadable")
+        why = why.removeprefix("Error:").strip().rstrip(".")
+        raise UsageError(f"{path} is not a .blend Blender can open ({why}): it may be damaged or cut short; "
+                         "open it in Blender, or give another file") from None
 
 
 def _check_writable(path: Path) -> None:
@@ -114,7 +128,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     """Bake one .blend headlessly; returns the report (also written with --report)."""
     output = check_paths(options)
     clock = time.perf_counter()
-    bpy.ops.wm.open_mainfile(filepath=str(options.input), load_ui=False)
+    open_blend(options.input)
     scene = bpy.context.scene
     if options.frame is not None:
         scene.frame_set(options.frame)
@@ -132,7 +146,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     with runner(options) as run:
         result = core_bake.bake(exported.scene, settings, run=run, progress=progress, cache=cache,
                                 announce=getattr(progress, "note", None))
-        seconds["form_factors"] = result.seconds["form_factors"] if result.cache_status != "hit" else 0.0
+        seconds["form_factors"] = result.seconds["form_factors"]      # a cache hit: its load and check
         seconds["solve"] = result.seconds["solve"]
         seconds["gather"] = result.seconds["gather"]
         _stage_done(progress, "solve")
@@ -252,11 +266,32 @@ def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report
             temporary = _temporary(options.report)
             temporary.write_text(json.dumps(report, indent=2) + "\n")
             staged.append((temporary, options.report))
-        for temporary, final in staged:
-            os.replace(temporary, final)
+        move_into_place(staged)
     finally:
         for temporary, _ in staged:
             temporary.unlink(missing_ok=True)
+
+
+def move_into_place(staged: list[tuple[Path, Path]]) -> None:
+    """Move each (temporary, final) into place, all or nothing: the files the moves replace
+    are kept aside until every move has worked, and put back if one fails."""
+    placed, kept = [], []
+    try:
+        for temporary, final in staged:
+            if final.exists():
+                aside = _temporary(final)
+                os.replace(final, aside)
+                kept.append((aside, final))
+            os.replace(temporary, final)
+            placed.append(final)
+    except BaseException:
+        for final in placed:
+            final.unlink(missing_ok=True)
+        for aside, final in kept:
+            os.replace(aside, final)
+        raise
+    for aside, _ in kept:
+        aside.unlink(missing_ok=True)
 
 
 def _temporary(path: Path) -> Path:

@@ -189,7 +189,7 @@ def _farm_client(options: dict):
             client.close()
         return
     with LocalFarm(options["workers"], memory_limit=options["worker_memory"]) as local:
-        client = _connect(local.address, None, timeout=30.0)
+        client = _connect(local.address, local.tls_dir, timeout=30.0)
         try:
             try:
                 client.wait_for_workers(local.workers, timeout=60.0)

@@ -132,7 +132,6 @@ def stall_on(folder: Path, source: Path) -> dict:
 
 def cancel_on_farm(folder: Path, patch_size: float) -> dict:
     """Esc with the jobs on a 2-worker local farm; then whether the farm still runs any."""
-    from distributed import Client
 
     from goral.addon import preferences
     from goral.farm.local import LocalFarm
@@ -143,9 +142,9 @@ def cancel_on_farm(folder: Path, patch_size: float) -> dict:
         with LocalFarm(workers=2) as farm:
             open_cornell(folder, patch_size)
             prefs = preferences.get()
-            prefs.farm, prefs.scheduler = "REMOTE", farm.address
+            prefs.farm, prefs.scheduler, prefs.tls_dir = "REMOTE", farm.address, str(farm.tls_dir)
             result = modal_bake(cancel_after_form_factors=True)
-            with Client(farm.address, set_as_default=False) as client:
+            with farm.client() as client:
                 result["tasks_left"] = sum(len(t) for t in client.processing().values())
             prefs.farm = "HERE"
     finally:

@@ -10,6 +10,7 @@ nor the wheels it ships: ``child_environment`` hands them over.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -25,13 +26,17 @@ START_TIMEOUT = 60.0
 class LocalFarm:
     """Scheduler and workers as child processes; a context manager that tears them down.
 
+    The farm speaks mutual TLS with certificates made for it alone, in a folder only this
+    user can read (mode 0700), so another user of the machine cannot connect and run
+    code as this one. The folder goes with the farm; its logs stay when it failed.
+
     Parameters
     ----------
     workers : how many worker processes
     memory_limit : per worker, e.g. "4GiB" (Blender itself needs RAM too)
     python : the interpreter that runs them (this one by default)
     nthreads : threads per worker (one: two Embree scenes scale, two threads on one do not)
-    tls_dir : certificates from ``goral farm-certs``: everything speaks tls:// (None: tcp://)
+    tls_dir : certificates from ``goral farm-certs`` to use instead of the farm's own
     """
 
     def __init__(self, workers: int = 2, memory_limit: str = "4GiB", python: str | None = None,
@@ -42,10 +47,11 @@ class LocalFarm:
         self.memory_limit = memory_limit
         self.python = python or _python()
         self.nthreads = nthreads
-        self.tls = [] if tls_dir is None else ["--tls-dir", str(tls_dir)]
+        self.folder = Path(tempfile.mkdtemp(prefix="goral-farm-"))      # mode 0700
+        self.tls_dir = tls_dir or self.folder / "tls"
         self.address: str | None = None
         self.processes: list[subprocess.Popen] = []
-        self._folder = tempfile.TemporaryDirectory(prefix="goral-farm-")
+        self.keep_logs = False
 
     def __enter__(self) -> LocalFarm:
         try:
@@ -59,21 +65,38 @@ class LocalFarm:
         self.close()
 
     def start(self) -> str:
-        folder = Path(self._folder.name)
-        address_file = folder / "scheduler-address"
-        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file),
-                                           *self.tls], folder / "scheduler.log"))
-        self.address = _wait_for_file(address_file, self.processes[0])
+        if not self.tls_dir.exists():
+            from .certs import write_farm_certificates
+
+            write_farm_certificates(self.tls_dir, hosts=("127.0.0.1", "localhost"), days=2)
+        tls = ["--tls-dir", str(self.tls_dir)]
+        address_file = self.folder / "scheduler-address"
+        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file), *tls],
+                                          self.folder / "scheduler.log"))
+        try:
+            self.address = _wait_for_file(address_file, self.processes[0])
+        except FarmError as error:
+            self.keep_logs = True
+            raise FarmError(f"{error}; its log: {self.folder / 'scheduler.log'}") from None
         for index in range(self.workers):
             self.processes.append(self._spawn(["worker", "--scheduler", self.address,
                                                "--nthreads", str(self.nthreads),
                                                "--memory-limit", self.memory_limit,
-                                               "--name", f"local-{index}", *self.tls],
-                                              folder / f"worker-{index}.log"))
+                                               "--name", f"local-{index}", *tls],
+                                              self.folder / f"worker-{index}.log"))
         return self.address
 
     def worker_processes(self) -> list[subprocess.Popen]:
         return self.processes[1:]
+
+    def client(self, timeout: float = 30.0):
+        """A Dask client of this farm, with its credentials (tests, benchmarks)."""
+        from distributed import Client
+
+        from .security import security_for
+
+        return Client(self.address, security=security_for("client", self.tls_dir), timeout=timeout,
+                      set_as_default=False)
 
     def close(self) -> None:
         for process in reversed(self.processes):
@@ -87,10 +110,16 @@ class LocalFarm:
                 process.kill()
                 process.wait()
         self.processes.clear()
-        self._folder.cleanup()
+        if self.keep_logs:          # what the error named: the logs, and nothing else
+            for path in self.folder.iterdir():
+                if path.suffix != ".log":
+                    shutil.rmtree(path) if path.is_dir() else path.unlink()
+        else:
+            shutil.rmtree(self.folder, ignore_errors=True)
 
     def _spawn(self, arguments: list[str], log: Path) -> subprocess.Popen:
-        environment = child_environment()
+        # Dask's scratch space (spilled data, locks) in the farm's folder: gone with it.
+        environment = {**child_environment(), "DASK_TEMPORARY_DIRECTORY": str(self.folder / "scratch")}
         with open(log, "wb") as output:
             return subprocess.Popen([self.python, "-m", "goral", *arguments], stdout=output,
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=environment)

@@ -5,6 +5,7 @@ The rest of Goral does not know whether jobs run here, on a local cluster or on 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import queue
@@ -80,14 +81,17 @@ class DaskRunner:
         """Results of kept jobs, brought here (plain values pass through)."""
         from distributed import Future
 
-        return [self.client.gather(h) if isinstance(h, Future) else h for h in handles]
+        with self._speaking("handing back results"):
+            return [self._results([h])[0] if isinstance(h, Future) else h for h in handles]
 
     def groups(self, handles: Sequence) -> list[list[int]]:
         """Indices of the handles, grouped by the worker holding each result (one round trip)."""
         from distributed import Future
 
         futures = [h for h in handles if isinstance(h, Future)]
-        holders = self.client.who_has(futures) if futures else {}
+        with self._speaking("saying where results are"):
+            holders = self.client.sync(self.client.scheduler.who_has, keys=[f.key for f in futures],
+                                       callback_timeout=self.timeout) if futures else {}
         by_worker: dict = {}
         for i, handle in enumerate(handles):
             where = holders.get(handle.key) if isinstance(handle, Future) else None
@@ -115,51 +119,89 @@ class DaskRunner:
         self._calls += 1
         prefix = f"goral-{self.bake_id}-{self._calls}-{name}"
         shared, call_only = {}, []
-        for i in self._shared_positions(jobs):
-            shared[i], lasting = self._share(jobs[0][i])
-            if not lasting:
-                call_only.append(shared[i])
+        with self._speaking("sending shared inputs"):
+            for i in self._shared_positions(jobs):
+                shared[i], lasting = self._share(jobs[0][i])
+                if not lasting:
+                    call_only.append(shared[i])
         held = _holds_futures(jobs)
         waiting = deque(enumerate(jobs))
         results: list = [None] * len(jobs)
         running: dict = {}
         ended: queue.SimpleQueue = queue.SimpleQueue()
         finished = 0
-        threads, looked = self._threads(), time.monotonic()
         lonely_since = None
         try:
-            while waiting or running:
-                while waiting and (held or len(running) < IN_FLIGHT * max(1, threads)):
-                    index, job = waiting.popleft()
-                    args = tuple(shared.get(i, v) for i, v in enumerate(job))
-                    # A key names a result in Dask: reusing one while its future is held would
-                    # hand back the old result, so every call gets keys of its own.
-                    future = self.client.submit(function, *args, key=f"{prefix}-{index}", pure=False, retries=2)
-                    running[future] = index
-                    future.add_done_callback(ended.put)
-                done = _drain(ended, WATCH)
-                for future in done:
-                    if future.status != "finished":
-                        raise FarmError(f"a {name} job failed on the farm: {_failure(future)}")
-                values = done if keep else self.client.gather(done)
-                for future, value in zip(done, values):
-                    results[running.pop(future)] = value
-                    if not keep:
-                        future.release()
-                finished += len(done)
-                if done and on_done is not None:
-                    on_done(finished)
-                if not done or time.monotonic() - looked > WATCH:
-                    threads, looked = self._threads(), time.monotonic()
-                    lonely_since = self._check_alive(threads, lonely_since)
+            with self._speaking(f"running {name} jobs"):
+                threads, looked = self._threads(), time.monotonic()
+                while waiting or running:
+                    while waiting and (held or len(running) < IN_FLIGHT * max(1, threads)):
+                        index, job = waiting.popleft()
+                        args = tuple(shared.get(i, v) for i, v in enumerate(job))
+                        # A key names a result in Dask: reusing one while its future is held
+                        # would hand back the old result, so every call gets keys of its own.
+                        future = self.client.submit(function, *args, key=f"{prefix}-{index}", pure=False,
+                                                    retries=2)
+                        running[future] = index
+                        future.add_done_callback(ended.put)
+                    done = _drain(ended, WATCH)
+                    for future in done:
+                        if future.status != "finished":
+                            raise FarmError(f"a {name} job failed on the farm: {self._failure(future)}")
+                    values = done if keep else self._results(done)
+                    for future, value in zip(done, values):
+                        results[running.pop(future)] = value
+                        if not keep:
+                            future.release()
+                    finished += len(done)
+                    if done and on_done is not None:
+                        on_done(finished)
+                    if not done or time.monotonic() - looked > WATCH:
+                        threads, looked = self._threads(), time.monotonic()
+                        lonely_since = self._check_alive(threads, lonely_since)
             return results
         finally:
             for future in [*running, *call_only]:
                 future.release()
 
+    def _results(self, futures: list) -> list:
+        """The values of finished jobs, brought here within the farm's timeout (a worker that
+        stopped answering would otherwise hold the bake for ever)."""
+        deadline = time.monotonic() + self.timeout
+        return [future.result(timeout=max(0.1, deadline - time.monotonic())) for future in futures]
+
+    @contextlib.contextmanager
+    def _speaking(self, what: str):
+        """Dask's own errors while ``what``, as one FarmError that says what was lost."""
+        from distributed.client import FutureCancelledError
+
+        try:
+            yield
+        except FarmError:
+            raise
+        except TimeoutError:
+            raise FarmError(f"the farm did not answer within {self.timeout:.0f} s while {what}: a worker or "
+                            "the network may hang; check the farm, or raise --timeout") from None
+        except (OSError, FutureCancelledError) as error:
+            raise FarmError(f"lost the farm while {what}: {self._lost(error)}") from None
+
+    def _lost(self, error: BaseException) -> str:
+        """What was lost: the scheduler (the client no longer reaches it) or workers."""
+        if self.client.status != "running":
+            return (f"its scheduler at {self.client.scheduler.address} stopped answering; "
+                    "start it again and bake again")
+        return f"the workers holding its results were lost ({type(error).__name__}); bake again"
+
+    def _failure(self, future) -> str:
+        if future.status == "error":
+            return str(future.exception(timeout=self.timeout))
+        if self.client.status != "running":
+            return f"its scheduler at {self.client.scheduler.address} stopped answering"
+        return f"it was {future.status} (its worker or its inputs were lost)"
+
     def _threads(self) -> int:
         """Worker threads connected to the scheduler now (one round trip)."""
-        return sum(self.client.nthreads().values())
+        return sum(self.client.nthreads(callback_timeout=self.timeout).values())
 
     @staticmethod
     def _shared_positions(jobs: Sequence[tuple]) -> set[int]:
@@ -209,7 +251,7 @@ class DaskRunner:
         # Dask places a job only on workers that hold its inputs: with the value on one
         # worker, every other would wait to steal work. A worker that joins later gets
         # its copy with the first job it steals.
-        self.client.replicate([future])
+        self.client.replicate([future], callback_timeout=self.timeout)
         return future
 
     def _check_alive(self, threads: int, lonely_since: float | None) -> float | None:
@@ -260,9 +302,3 @@ def _drain(ended: queue.SimpleQueue, timeout: float) -> list:
     while not ended.empty():
         done.append(ended.get_nowait())
     return done
-
-
-def _failure(future) -> str:
-    if future.status == "error":
-        return str(future.exception())
-    return f"it was {future.status} (its worker or its inputs were lost)"

@@ -12,22 +12,43 @@ from .local import LocalFarm
 from .runner import DaskRunner, check_workers
 
 
+# Keep Dask's log lines (reconnection attempts, tracebacks of lost connections) out of the
+# terminal: what went wrong reaches the user as one FarmError line. The CLI sets it unless
+# --verbose; Blender's console keeps them.
+quiet_logs = False
+
+
+def _quiet_dask() -> None:
+    """Every logger of Dask's (distributed gives several their own stderr handler) says nothing."""
+    import logging
+
+    prefixes = ("distributed", "tornado", "asyncio")
+    names = [n for n in logging.root.manager.loggerDict if n.split(".")[0] in prefixes]
+    for name in {*prefixes, *names}:
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [logging.NullHandler()]
+        logger.propagate = False
+
+
 @contextmanager
 def farm_runner(scheduler: str | None = None, workers: int | None = None, tls_dir: Path | None = None,
                 timeout: float = 60.0, memory_limit: str = "4GiB"):
     """Yield a DaskRunner for the bake; everything it started or held is gone afterwards.
 
-    With no ``scheduler`` a local farm of ``workers`` processes (the core count by
-    default) is started on loopback and torn down at the end.
+    With no ``scheduler`` a local farm of ``workers`` processes (one per usable core by
+    default) is started on loopback, speaking TLS with its own credentials, and torn
+    down at the end.
     """
-    from distributed import Client
+    import distributed  # noqa: F401  (first: it sets its loggers' levels on import)
 
+    if quiet_logs:
+        _quiet_dask()
     local = None
-    if scheduler is None:
-        local = LocalFarm(workers or usable_cores(), memory_limit=memory_limit)
-        scheduler = local.start()
     client = None
     try:
+        if scheduler is None:       # inside the try: a farm that fails to start is torn down too
+            local = LocalFarm(workers or usable_cores(), memory_limit=memory_limit)
+            scheduler, tls_dir = local.start(), local.tls_dir
         client = _connect(scheduler, tls_dir, timeout)
         try:
             client.wait_for_workers(1 if local is None else local.workers, timeout=timeout)
@@ -36,6 +57,11 @@ def farm_runner(scheduler: str | None = None, workers: int | None = None, tls_di
                             f"python -m goral worker --scheduler {scheduler}, or raise --timeout") from None
         check_workers(client)
         yield DaskRunner(client, timeout=timeout)
+    except FarmError as error:
+        if local is None or str(local.folder) in str(error):
+            raise
+        local.keep_logs = True                    # the error points at them
+        raise FarmError(f"{error} (the local farm's logs: {local.folder})") from None
     finally:
         if client is not None:
             client.close()

@@ -40,7 +40,7 @@ assert 'user_default' in goral.__file__, goral.__file__        # the installed e
 from goral.core.bake import bake, BakeSettings
 from goral.core.samples import cornell_box
 from goral.farm.session import farm_runner
-with farm_runner(scheduler={farm.address!r}, timeout=60) as run:
+with farm_runner(scheduler={farm.address!r}, tls_dir={str(farm.tls_dir)!r}, timeout=60) as run:
     result = bake(cornell_box(), BakeSettings(patch_size=0.1), run=run)
     workers = run.client.run(lambda: __import__('goral').__file__)
 assert result.corner_radiance.max() > 0

@@ -212,18 +212,17 @@ def raw_tls(address: str, context: ssl.SSLContext) -> Exception | None:
 
     Under TLS 1.3 the client finishes its half of the handshake before the server
     has checked the client's certificate, so a refusal arrives as an alert on the
-    first read; a peer the server accepts gets Dask's first message (or waits).
+    first read; a peer the server accepts gets Dask's first message, its handshake.
+    Silence is neither: it comes back as the TimeoutError, which fails both checks.
     """
     host, port = address.removeprefix("tls://").rsplit(":", 1)
     assert host == "127.0.0.1"
     with socket.create_connection((host, int(port)), timeout=REFUSAL_TIMEOUT) as raw:
         with context.wrap_socket(raw) as tls:
-            tls.settimeout(0.5)
+            tls.settimeout(REFUSAL_TIMEOUT)
             try:
                 data = tls.recv(1)
-            except TimeoutError:
-                return None
-            except (ssl.SSLError, ConnectionError) as error:
+            except (TimeoutError, ssl.SSLError, ConnectionError) as error:
                 return error
             return None if data else ConnectionError("server closed the connection")
 

@@ -68,7 +68,7 @@ def test_a_sparse_bake_gives_the_same_bits_on_any_worker_count_and_after_a_kill(
             assert np.array_equal(result.form_factors, expected.form_factors)
         assert np.array_equal(result.solution.radiosity, expected.solution.radiosity)
         assert np.array_equal(result.corner_radiance, expected.corner_radiance)
-    with LocalFarm(workers=3) as farm, farm_runner(scheduler=farm.address) as run:
+    with LocalFarm(workers=3) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
         victim = farm.worker_processes()[1]
 
         def kill_once(stage, done, total):
@@ -82,7 +82,7 @@ def test_a_sparse_bake_gives_the_same_bits_on_any_worker_count_and_after_a_kill(
 
 def test_a_worker_killed_during_form_factors_changes_nothing(in_process):
     expected, _ = in_process
-    with LocalFarm(workers=3) as farm, farm_runner(scheduler=farm.address) as run:
+    with LocalFarm(workers=3) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
         victim = farm.worker_processes()[1]
 
         def kill_once(stage, done, total):
@@ -99,7 +99,7 @@ def test_a_worker_killed_during_form_factors_changes_nothing(in_process):
 def test_a_farm_that_loses_every_worker_finishes_on_a_new_one(in_process):
     # What the lost workers held (the scene, F's blocks) is made again from the jobs.
     expected, _ = in_process
-    with LocalFarm(workers=1) as farm, farm_runner(scheduler=farm.address) as run:
+    with LocalFarm(workers=1) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
         victim, = farm.worker_processes()
         replacement = []
 
@@ -107,7 +107,8 @@ def test_a_farm_that_loses_every_worker_finishes_on_a_new_one(in_process):
             if stage == "form_factors" and done >= 2 and not replacement:
                 os.kill(victim.pid, signal.SIGKILL)
                 replacement.append(subprocess.Popen(
-                    [sys.executable, "-m", "goral", "worker", "--scheduler", farm.address, "--nthreads", "1"],
+                    [sys.executable, "-m", "goral", "worker", "--scheduler", farm.address, "--nthreads", "1",
+                     "--tls-dir", str(farm.tls_dir)],
                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
 
         try:
@@ -128,7 +129,7 @@ def test_a_scheduler_without_workers_gives_up_after_the_timeout():
             worker.kill()
             worker.wait()
         with pytest.raises(FarmError, match="no worker"):
-            with farm_runner(scheduler=farm.address, timeout=3) as run:
+            with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir, timeout=3) as run:
                 bake(cornell_box(), SETTINGS, run=run)
 
 
@@ -161,7 +162,7 @@ def test_two_bakes_at_once_on_one_farm_match_bakes_alone(in_process):
     alone = bake(cornell_box(), other_settings)
     with LocalFarm(workers=2) as farm:
         def bake_on_farm(settings):
-            with farm_runner(scheduler=farm.address) as run:
+            with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
                 return bake(cornell_box(), settings, run=run).form_factors
         with ThreadPoolExecutor(2) as pool:
             first, second = pool.map(bake_on_farm, [SETTINGS, other_settings])
@@ -173,17 +174,18 @@ def test_a_worker_can_live_in_a_blender_python(tmp_path):
     # The worker process imports bpy first, as a headless Blender running Goral would.
     with LocalFarm(workers=1) as farm:
         script = ("import bpy, sys; from goral.farm.services import run_worker; "
-                  f"run_worker({farm.address!r}, name='blender')")
+                  "from goral.farm.security import security_for; "
+                  f"run_worker({farm.address!r}, name='blender', "
+                  f"security=security_for('worker', {str(farm.tls_dir)!r}))")
         blender = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.DEVNULL)
         try:
-            from distributed import Client
-            with Client(farm.address, set_as_default=False) as client:
+            with farm.client() as client:
                 client.wait_for_workers(2, timeout=60)
                 names = {w["name"] for w in client.scheduler_info()["workers"].values()}
                 assert "blender" in names
                 where = client.run(lambda: "bpy" in sys.modules)
                 assert sorted(where.values()) == [False, True]
-            with farm_runner(scheduler=farm.address) as run:
+            with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
                 result = bake(cornell_box(), SETTINGS, run=run)
             assert np.isfinite(result.corner_radiance).all()
         finally:
@@ -209,7 +211,7 @@ def test_a_slowed_worker_takes_fewer_blocks():
         with LocalFarm(workers=2) as farm:
             slow, fast = farm.worker_processes()
             settings = BakeSettings(patch_size=0.05, form_factors=FormFactorSettings(block_rows=8))
-            with farm_runner(scheduler=farm.address) as run:
+            with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
                 run.client.wait_for_workers(2, timeout=60)
                 for pid, core in ((slow.pid, cores[0]), (burner.pid, cores[0]), (fast.pid, cores[1])):
                     pin(pid, core)
@@ -280,14 +282,15 @@ def test_a_worker_running_other_goral_code_is_refused(tmp_path):
     with LocalFarm(workers=1) as farm:
         script = no_editable(f"sys.path.insert(0, {str(stale.parent)!r})\n"
                              "from goral.farm.services import run_worker\n"
-                             f"run_worker({farm.address!r}, name='stale')")
+                             "from goral.farm.security import security_for\n"
+                             f"run_worker({farm.address!r}, name='stale', "
+                             f"security=security_for('worker', {str(farm.tls_dir)!r}))")
         worker = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.DEVNULL)
         try:
-            from distributed import Client
-            with Client(farm.address, set_as_default=False) as client:
+            with farm.client() as client:
                 client.wait_for_workers(2, timeout=60)
-            with pytest.raises(FarmError, match=r"worker tcp://127\.0\.0\.1:\d+ runs Goral 0\.1\.0 \(code "):
-                with farm_runner(scheduler=farm.address):
+            with pytest.raises(FarmError, match=r"worker tls://127\.0\.0\.1:\d+ runs Goral 0\.1\.0 \(code "):
+                with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir):
                     pass
         finally:
             worker.terminate()
@@ -303,7 +306,7 @@ def test_a_client_that_dies_leaves_nothing_on_the_workers():
                   "from goral.core.samples import cornell_box\n"
                   "from goral.farm.session import farm_runner\n"
                   "import os, signal\n"
-                  f"with farm_runner(scheduler={farm.address!r}) as run:\n"
+                  f"with farm_runner(scheduler={farm.address!r}, tls_dir={str(farm.tls_dir)!r}) as run:\n"
                   "    def die(stage, done, total):\n"
                   "        if stage == 'form_factors' and done >= 3:\n"
                   "            os.kill(os.getpid(), signal.SIGKILL)\n"
@@ -311,7 +314,7 @@ def test_a_client_that_dies_leaves_nothing_on_the_workers():
                   "form_factors=FormFactorSettings(block_rows=16)), run=run, progress=die)\n")
         client_process = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=300)
         assert client_process.returncode == -signal.SIGKILL
-        with Client(farm.address, set_as_default=False) as client:
+        with farm.client() as client:
             held = None
             for _ in range(100):
                 held = client.run(lambda dask_worker: len(dask_worker.data))
@@ -361,13 +364,14 @@ def test_a_jacobi_bake_leaves_only_f_and_its_scene_on_the_farm():
 
 def test_f_held_by_workers_that_all_died_is_made_again_on_a_new_one(in_process):
     expected, _ = in_process
-    with LocalFarm(workers=1) as farm, farm_runner(scheduler=farm.address) as run:
+    with LocalFarm(workers=1) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
         matrix = form_factor_matrix(PatchGeometry(subdivide(check(cornell_box()), SETTINGS.patch_size)),
                                     SETTINGS.form_factors, run)
         victim, = farm.worker_processes()
         victim.kill()
         victim.wait()
-        replacement = subprocess.Popen([sys.executable, "-m", "goral", "worker", "--scheduler", farm.address],
+        replacement = subprocess.Popen([sys.executable, "-m", "goral", "worker", "--scheduler", farm.address,
+                                        "--tls-dir", str(farm.tls_dir)],
                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             F = matrix.dense()
@@ -409,3 +413,107 @@ def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_for_big_one
             break
         time.sleep(0.1)
     assert goral_children() == []
+
+
+def test_a_scheduler_lost_mid_bake_exits_3_with_one_line_naming_it(tmp_path):
+    """The farm's scheduler killed during the form factors: exit 3, no output, and the
+    last line says the scheduler stopped answering, with none of Dask's tracebacks."""
+    source = Path(__file__).resolve().parents[2] / "sample_scenes" / "cornell_box.blend"
+    output = tmp_path / "o.blend"
+    with LocalFarm(workers=1) as farm:
+        bake_process = subprocess.Popen(
+            [sys.executable, "-m", "goral", "bake", str(source), "-o", str(output), "--scheduler", farm.address,
+             "--tls-dir", str(farm.tls_dir), "--timeout", "10", "--no-cache", "--patch-size", "0.03"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            before = []
+            for line in bake_process.stderr:
+                before.append(line)
+                if line.startswith("form factors:"):
+                    farm.processes[0].kill()                  # the scheduler
+                    break
+            after = bake_process.stderr.read()
+            code = bake_process.wait(timeout=120)
+        finally:
+            bake_process.kill()
+    assert any(line.startswith("form factors:") for line in before), "".join(before)
+    assert code == 3, after
+    lines = [line for line in after.splitlines() if line.strip() and not line.startswith("form factors:")]
+    assert len(lines) == 1 and "Traceback" not in after, after
+    assert lines[0].startswith("goral: error:") and "scheduler" in lines[0] and "stopped answering" in lines[0]
+    assert not output.exists()
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_bake_stopped_by_a_signal_leaves_no_farm_no_output_and_no_temporary_files(tmp_path, signum, code):
+    """What a render manager (SIGTERM) or Ctrl-C (SIGINT) does mid form factors, with the
+    bake's own local farm running."""
+    import psutil
+
+    source = Path(__file__).resolve().parents[2] / "sample_scenes" / "cornell_box.blend"
+    output, scratch = tmp_path / "out" / "o.blend", tmp_path / "tmp"
+    scratch.mkdir()
+    bake_process = subprocess.Popen(
+        [sys.executable, "-m", "goral", "bake", str(source), "-o", str(output), "--workers", "2", "--no-cache",
+         "--patch-size", "0.03"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(scratch)})
+    try:
+        farm = []
+        for line in bake_process.stderr:
+            if line.startswith("form factors:"):
+                farm = psutil.Process(bake_process.pid).children(recursive=True)
+                bake_process.send_signal(signum)
+                break
+        rest = bake_process.stderr.read()
+        assert bake_process.wait(timeout=60) == code, rest
+    finally:
+        bake_process.kill()
+    assert len(farm) == 3                                   # a scheduler and two workers were running
+    assert rest.strip().splitlines()[-1].startswith("goral: error:")
+    assert "Traceback" not in rest, rest
+    gone = psutil.wait_procs(farm, timeout=10)[1]
+    assert not gone, [p.cmdline() for p in gone]
+    assert not output.exists() and not list(output.parent.glob("*"))
+    assert not list(scratch.iterdir())                      # no goral-farm-* folder left behind
+
+
+INTRUDER = r'''
+import sys, time
+from pathlib import Path
+from distributed import Client
+from goral.farm.certs import write_farm_certificates
+from goral.farm.security import security_for
+address, marker, other = sys.argv[1:]
+write_farm_certificates(Path(other), hosts=("127.0.0.1",))
+attempts = [("plain tcp", address.replace("tls://", "tcp://"), None),
+            ("tls without certificates", address, None),
+            ("another farm's certificates", address, security_for("client", Path(other)))]
+for label, where, security in attempts:
+    started = time.monotonic()
+    try:
+        with Client(where, security=security, timeout=20, set_as_default=False) as client:
+            client.submit(Path(marker).touch).result(timeout=20)
+        print(label, "ACCEPTED")
+    except Exception as error:
+        print(label, "refused", type(error).__name__, f"{time.monotonic() - started:.2f}")
+'''
+
+
+def test_the_local_farm_refuses_a_client_without_its_credentials_and_runs_none_of_its_jobs(tmp_path):
+    """Another process of this machine (another user, as far as the farm can tell) tries
+    plain TCP, TLS without certificates, and TLS with another farm's: each attempt ends
+    in an error well before its 20 s timeout, and its job never runs."""
+    marker = tmp_path / "the intruder's job ran"
+    with LocalFarm(workers=1) as farm:
+        assert farm.address.startswith("tls://127.0.0.1:")
+        assert (farm.folder.stat().st_mode & 0o777) == 0o700
+        assert all((key.stat().st_mode & 0o077) == 0 for key in farm.tls_dir.glob("*-key.pem"))
+        done = subprocess.run([sys.executable, "-c", INTRUDER, farm.address, str(marker), str(tmp_path / "other")],
+                              capture_output=True, text=True, timeout=120)
+        with farm.client() as client:                       # the farm itself still serves its own
+            assert client.submit(sum, [1, 2]).result(timeout=30) == 3
+    lines = done.stdout.splitlines()
+    assert len(lines) == 3, done.stdout + done.stderr
+    for line in lines:
+        assert " refused " in line and float(line.split()[-1]) < 10.0, line
+    assert not marker.exists()

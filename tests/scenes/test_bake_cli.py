@@ -94,7 +94,8 @@ def test_changing_only_colours_reuses_the_form_factors(tmp_path, furnace):
     a, b = blends.report(tmp_path / "a.json"), blends.report(tmp_path / "b.json")
     assert a["form_factor_cache"] == "miss" and b["form_factor_cache"] == "hit"
     assert a["gather_cache"] == "miss" and b["gather_cache"] == "hit"
-    assert b["stages"]["form_factors"] == 0.0 and b["rays"] < a["rays"]
+    # A hit's form-factor stage is its load and check, measured: shorter than computing them.
+    assert 0.0 < b["stages"]["form_factors"] < a["stages"]["form_factors"] and b["rays"] < a["rays"]
     expected = 2.0 / (1 - np.array([0.7, 0.6, 0.5]))         # the furnace again, recoloured
     assert b["objects"]["Furnace"]["mean_radiance"] == pytest.approx(expected, rel=1e-2)
 
@@ -209,6 +210,47 @@ def test_bad_command_lines_exit_2(tmp_path, furnace, arguments, message):
     assert done.returncode == 2 and blends.last_line(done).startswith(message), done.stderr
     assert blends.digest(furnace) == before
     assert not (tmp_path / "furnace_box_baked.blend").exists()
+
+
+def random_bytes(tmp_path, furnace):
+    path = tmp_path / "noise.blend"
+    path.write_bytes(np.random.default_rng(0).bytes(4096))
+    return path
+
+
+def cut_short(tmp_path, furnace):
+    path = tmp_path / "cut.blend"
+    data = furnace.read_bytes()
+    path.write_bytes(data[:len(data) // 2])
+    return path
+
+
+def empty_file(tmp_path, furnace):
+    path = tmp_path / "empty.blend"
+    path.write_bytes(b"")
+    return path
+
+
+def a_folder(tmp_path, furnace):
+    path = tmp_path / "folder.blend"
+    path.mkdir()
+    return path
+
+
+@pytest.mark.parametrize("make, message", [
+    (random_bytes, "is not a .blend Blender can open"),
+    (cut_short, "is not a .blend Blender can open"),
+    (empty_file, "is not a .blend Blender can open"),
+    (a_folder, "is a folder, not a .blend file"),
+])
+def test_files_blender_cannot_read_exit_2_with_one_line_naming_them(tmp_path, furnace, make, message):
+    source = make(tmp_path, furnace)
+    done = blends.bake(source, cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    assert blends.last_line(done) == next(line for line in done.stderr.splitlines() if line.startswith("goral:"))
+    assert blends.last_line(done).startswith(f"goral: error: {source}") and message in blends.last_line(done)
+    assert "Traceback" not in done.stderr + done.stdout
+    assert not list(tmp_path.glob("*_baked.blend"))
 
 
 def test_a_missing_image_texture_warns_and_falls_back(tmp_path):
@@ -341,3 +383,32 @@ def test_metals_show_no_diffuse_light_and_transmissive_materials_are_named_in_on
     objects = blends.report(tmp_path / "r.json")["objects"]
     assert max(objects["Mirror"]["mean_radiance"]) == 0.0            # Cycles' diffuse passes: black
     assert max(objects["Pane"]["mean_radiance"]) == 0.0
+
+def test_outputs_move_into_place_all_or_nothing(tmp_path, monkeypatch):
+    """A move that fails half-way (the disk full at the report, say) puts back every file
+    the earlier moves replaced and removes the ones they added."""
+    import os
+
+    from goral.addon import headless
+
+    finals = [tmp_path / "view.exr", tmp_path / "scene_baked.blend", tmp_path / "report.json"]
+    finals[0].write_text("the render of an earlier bake")
+    staged = []
+    for final in finals:
+        temporary = tmp_path / f".{final.name}.new"
+        temporary.write_text(f"new {final.name}")
+        staged.append((temporary, final))
+    real = os.replace
+
+    def failing(source, target):
+        if Path(target) == finals[2]:
+            raise OSError(28, "No space left on device")
+        real(source, target)
+
+    monkeypatch.setattr(os, "replace", failing)
+    with pytest.raises(OSError, match="No space"):
+        headless.move_into_place(staged)
+    assert finals[0].read_text() == "the render of an earlier bake"
+    assert not finals[1].exists() and not finals[2].exists()
+    # Nothing else is left but the unmoved temporary, which the writer's own clean-up removes.
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([finals[0].name, staged[2][0].name])
