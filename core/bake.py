@@ -383,7 +383,7 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     warnings: list[str] = []
     clock = time.perf_counter()
     plan = methods.plan(settings.method, len(patches), settings.form_factors, settings.memory_budget,
-                        settings.gather_rays)
+                        settings.gather_rays, settings.solver)
     if announce is not None:
         announce(plan.describe())
     settings = _resolved(settings, plan.method)

@@ -57,10 +57,13 @@ def solve_on_one_worker(method: str, rho: np.ndarray, emitted: np.ndarray, areas
 @one_blas_thread
 def solve_band_lu(rho: np.ndarray, emitted: np.ndarray, *blocks: FormFactorBlock) -> np.ndarray:
     """Job: one colour band by LU, (n,) float64 (the paper's one job per band)."""
-    F = assemble(blocks, len(rho))[0].astype(np.float64)
-    system = -rho[:, None] * F
+    from .solvers import lu_solve_system
+
+    system = np.zeros((len(rho), len(rho)))      # I − ρF, straight from the blocks: no copy of F
+    for block in blocks:
+        system[block.start:block.stop] = -rho[block.start:block.stop, None] * block.matrix
     system[np.diag_indices(len(rho))] += 1.0
-    return np.linalg.solve(system, emitted)
+    return lu_solve_system(system, emitted)
 
 
 @dataclass
@@ -136,4 +139,4 @@ def solve(method: str, matrix: BlockMatrix, rho: np.ndarray, emitted: np.ndarray
         B, iterations = found.radiosity, found.iterations
     scale = max(float(np.abs(B).max(initial=0.0)), 1e-300)
     residual = float(np.abs(emitted + rho * matrix.product(B) - B).max(initial=0.0) / scale)
-    return solvers.Solution(B, method, iterations, residual)
+    return solvers.checked(solvers.Solution(B, method, iterations, residual), tolerance)

@@ -17,12 +17,18 @@ from .sparse import estimated_bytes
 
 METHODS = ("dense", "sparse")
 CHOICES = ("auto",) + METHODS
-# Bytes per entry of dense F in the worst stage: float32 F, the float64 system of one
-# band and LAPACK's working copy of it (4 + 8 + 8), plus F assembled for the band job.
-DENSE_BYTES_PER_ENTRY = 28
-# Bytes per patch besides F: patch and node arrays, the Embree scene, gather and
-# direct-light temporaries (an upper bound from /usr/bin/time -v of bench/scale.py).
+# Bytes per entry of dense F at the solve, the dense bake's peak, by solver (tracemalloc
+# of bench/memory.py, 2026-12-18: 4224 patches measured 20.7, 5.2, 16.2 and 16.3): float32
+# F's blocks (4), and LU's float64 system I − ρF of each band solved at once (8 each, one
+# band per thread, factorised in place), Jacobi's products a block at a time (~1), the
+# sequential solvers' assembled float32 F (4) and its float64 copy or transpose (8).
+DENSE_BYTES_PER_ENTRY = {"jacobi": 5, "gauss_seidel": 17, "progressive": 17}
+LU_BAND_BYTES_PER_ENTRY = 8
+# Bytes per patch besides F (patch and node arrays, the Embree scene, gather and
+# direct-light temporaries: an upper bound from /usr/bin/time -v of bench/scale.py), and
+# what any bake holds whatever its size.
 PATCH_BYTES = 4096
+FIXED_BYTES = 32 << 20
 # Below this many patches the dense analytic F is exact and cheap enough (seconds) that
 # auto prefers it; above it the sparse method is faster for the same error
 # (docs/methods.md).
@@ -53,17 +59,30 @@ class Plan:
                 f"{_gib(self.bytes)} of the {_gib(self.budget)} memory budget")
 
 
-def estimate(method: str, patch_count: int, settings: FormFactorSettings, gather_rays: int = 0) -> int:
-    """Peak bytes of a bake of ``patch_count`` patches by ``method``, with a final gather of
-    ``gather_rays`` per node (about one node per patch; its rows are kept like F's)."""
+def dense_bytes_per_entry(solver: str | None = None, threads: int | None = None) -> float:
+    """Peak bytes per entry of F of a dense bake solved by ``solver`` (LU by default) with
+    ``threads`` jobs at once in this process (its usable cores by default)."""
+    if solver in (None, "lu"):
+        from .bake import usable_cores
+
+        bands = min(3, threads or usable_cores())
+        return 4 + LU_BAND_BYTES_PER_ENTRY * bands + 1
+    return DENSE_BYTES_PER_ENTRY.get(solver, max(DENSE_BYTES_PER_ENTRY.values()))
+
+
+def estimate(method: str, patch_count: int, settings: FormFactorSettings, gather_rays: int = 0,
+             solver: str | None = None) -> int:
+    """Peak bytes of a bake of ``patch_count`` patches by ``method`` (and, dense, ``solver``),
+    with a final gather of ``gather_rays`` per node (about one node per patch; its rows
+    are kept like F's)."""
     if method == "dense":
-        matrix = DENSE_BYTES_PER_ENTRY * patch_count ** 2
+        matrix = int(dense_bytes_per_entry(solver) * patch_count ** 2)
     elif method == "sparse":
         matrix = estimated_bytes(patch_count, settings)
     else:
         raise SceneError(f"unknown light-transport method {method!r}: use one of {', '.join(CHOICES)}")
     gather = estimated_bytes(patch_count, replace(settings, rays=gather_rays)) + 24 * patch_count if gather_rays else 0
-    return matrix + gather + PATCH_BYTES * patch_count
+    return matrix + gather + PATCH_BYTES * patch_count + FIXED_BYTES
 
 
 def default_budget() -> int:
@@ -74,7 +93,7 @@ def default_budget() -> int:
 
 
 def plan(method: str, patch_count: int, settings: FormFactorSettings, budget: int | None = None,
-         gather_rays: int = 0) -> Plan:
+         gather_rays: int = 0, solver: str | None = None) -> Plan:
     """Pick the method (for "auto") and refuse a bake that would not fit the budget.
 
     Raises SceneError before any work, with the estimate and what to change.
@@ -83,14 +102,14 @@ def plan(method: str, patch_count: int, settings: FormFactorSettings, budget: in
         raise SceneError(f"unknown light-transport method {method!r}: use one of {', '.join(CHOICES)}")
     budget = default_budget() if budget is None else int(budget)
     if method == "auto":
-        dense = estimate("dense", patch_count, settings, gather_rays)
+        dense = estimate("dense", patch_count, settings, gather_rays, solver)
         if patch_count <= AUTO_DENSE_PATCHES and dense <= budget:
             method, reason = "dense", f"auto: at most {AUTO_DENSE_PATCHES} patches"
         else:
             method, reason = "sparse", "auto"
     else:
         reason = "as asked"
-    needed = estimate(method, patch_count, settings, gather_rays)
+    needed = estimate(method, patch_count, settings, gather_rays, solver)
     if needed > budget:
         hint = ("use --method sparse, " if method == "dense" else "lower the rays per patch, ")
         raise SceneError(f"{patch_count} patches by the {method} method need about {_gib(needed)}, more "

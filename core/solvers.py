@@ -54,31 +54,88 @@ def solve(method: str, form_factors: np.ndarray, rho: np.ndarray, emitted: np.nd
     if np.shape(form_factors) != (n, n) or np.shape(emitted) != (n, 3) or np.shape(rho) != (n, 3):
         raise ValueError(f"F must be (n, n) and rho, E (n, 3); got {np.shape(form_factors)}, "
                          f"{np.shape(rho)}, {np.shape(emitted)}")
-    F = np.asarray(form_factors, np.float64)
+    F = np.asarray(form_factors)              # LU reads float32 F as it is; the others copy it
     areas = np.ones(n) if areas is None else np.asarray(areas, np.float64)
     B, iterations = method_function(F, rho, emitted, areas, tolerance, max_iterations, preview)
-    return Solution(B, method, iterations, residual(F, rho, emitted, B))
+    return checked(Solution(B, method, iterations, residual(F, rho, emitted, B)), tolerance)
+
+
+# A solution whose residual is more than this many times the tolerance did not converge
+# (Jacobi's residual is its last change, so it ends below 1×; the others near it).
+RESIDUAL_SLACK = 10.0
+# LU's residual is a few ulps whatever the matrix; a reciprocal condition number below
+# this says its digits mean nothing (LAPACK gecon: 1e-12 leaves ~4 of float64's 16).
+MIN_RCOND = 1e-12
+ESCAPE_HINT = ("the light has no steady state where surfaces reflect all of it and none escapes: lower the "
+               "brightest reflectances below 1 (Base Color 0.95, say), or let light out of the scene")
+
+
+def checked(solution: Solution, tolerance: float) -> Solution:
+    """The solution, if it solves the system; a SceneError saying how it failed if not."""
+    B = solution.radiosity
+    if not np.isfinite(B).all():
+        raise SceneError(f"the {solution.method} solve gave non-finite radiosity: {ESCAPE_HINT}")
+    if B.min(initial=0.0) < -1e-9 * max(float(B.max(initial=0.0)), 1e-300):
+        raise SceneError(f"the {solution.method} solve gave negative radiosity ({B.min():.3g}): {ESCAPE_HINT}")
+    limit = 1e-9 if solution.method == "lu" else RESIDUAL_SLACK * tolerance
+    if solution.residual > limit:
+        raise SceneError(f"the {solution.method} solve did not converge: residual {solution.residual:.1e} after "
+                         f"{solution.iterations} iterations (tolerance {tolerance:.0e}); {ESCAPE_HINT}")
+    return solution
+
+
+def lu_band(F: np.ndarray, rho: np.ndarray, emitted: np.ndarray) -> np.ndarray:
+    """One band of (I − ρF)·B = E by LU, (n,) float64 (see ``lu_solve_system``)."""
+    system = -rho[:, None] * F                    # a new float64 array, ours to overwrite
+    system[np.diag_indices(len(rho))] += 1.0
+    return lu_solve_system(system, emitted)
+
+
+def lu_solve_system(system: np.ndarray, emitted: np.ndarray) -> np.ndarray:
+    """Solve system·B = E by LU (LAPACK getrf/getrs), overwriting the C-ordered float64
+    ``system``; refuses a system too close to singular for its answer to mean anything."""
+    from scipy.linalg import lapack, lu_factor, lu_solve
+
+    n = len(system)
+    # The transpose's 1-norm (largest row sum of |system|), a few rows at a time.
+    norm = max((float(np.abs(system[lo:lo + RESIDUAL_ROWS]).sum(axis=1).max())
+                for lo in range(0, n, RESIDUAL_ROWS)), default=0.0)
+    # LAPACK works in column order: the transpose of a C-ordered array is one, so it is
+    # factorised in place (no second n² copy) and solved transposed.
+    factors = lu_factor(system.T, overwrite_a=True, check_finite=False)
+    rcond = float(lapack.dgecon(factors[0], norm, norm="1")[0]) if n else 1.0
+    if not rcond >= MIN_RCOND:
+        raise SceneError(f"the radiosity system is singular or nearly so (reciprocal condition number "
+                         f"{rcond:.1e}): {ESCAPE_HINT}")
+    return lu_solve(factors, emitted, trans=1, check_finite=False)
+
+
+# Rows turned to float64 at a time (the residual, the norm): F·B of a float32 F would
+# otherwise make a float64 copy of all of it.
+RESIDUAL_ROWS = 128
 
 
 def residual(F: np.ndarray, rho: np.ndarray, emitted: np.ndarray, B: np.ndarray) -> float:
     """max |E + ρFB − B| / max |B| over all patches and bands."""
     scale = max(float(np.abs(B).max(initial=0.0)), 1e-300)
-    return float(np.abs(emitted + rho * (F @ B) - B).max(initial=0.0) / scale)
+    worst = 0.0
+    for lo in range(0, len(B), RESIDUAL_ROWS):
+        rows = slice(lo, lo + RESIDUAL_ROWS)
+        gathered = np.asarray(F[rows], np.float64) @ B
+        worst = max(worst, float(np.abs(emitted[rows] + rho[rows] * gathered - B[rows]).max(initial=0.0)))
+    return worst / scale
 
 
 def _lu(F, rho, emitted, areas, tolerance, max_iterations, preview):
     """One LU factorisation and solve per band (LAPACK gesv), as in the paper."""
-    n = len(F)
     B = np.empty_like(emitted)
     for band in range(3):
-        system = -rho[:, band, None] * F
-        system[np.diag_indices(n)] += 1.0
-        B[:, band] = np.linalg.solve(system, emitted[:, band])
+        B[:, band] = lu_band(F, rho[:, band], emitted[:, band])
     return B, 1
 
 
 def _jacobi(F, rho, emitted, areas, tolerance, max_iterations, preview):
-    return jacobi(F.__matmul__, rho, emitted, tolerance, max_iterations)
+    return jacobi(np.asarray(F, np.float64).__matmul__, rho, emitted, tolerance, max_iterations)
 
 
 def jacobi(product, rho, emitted, tolerance, max_iterations=None, on_sweep=None):
@@ -101,6 +158,7 @@ def jacobi(product, rho, emitted, tolerance, max_iterations=None, on_sweep=None)
 
 
 def _gauss_seidel(F, rho, emitted, areas, tolerance, max_iterations, preview):
+    F = np.asarray(F, np.float64)
     B = emitted.copy()
     limit = max_iterations or 10_000
     for sweep in range(1, limit + 1):
@@ -122,7 +180,7 @@ def _progressive(F, rho, emitted, areas, tolerance, max_iterations, preview):
     the residual ρ·F·U, so stopping on the unshot radiosity U bounds the residual.
     """
     n = len(F)
-    columns = np.ascontiguousarray(F.T)  # columns[i] = F[:, i], read once per shot
+    columns = np.ascontiguousarray(F.T, np.float64)  # columns[i] = F[:, i], read once per shot
     B = emitted.copy()
     unshot = emitted.copy()
     limit = max_iterations or 500 * n + 1000

@@ -129,3 +129,24 @@ def test_a_direct_solve_previews_the_first_bounce_before_it_starts():
     # Emitters' light reaches the others through F here: no lamps, so direct light shows L alone.
     for (_, corners), expected in zip(shown, [emission, emission * (1 + rho), emission / (1 - rho)]):
         assert np.allclose(corners, expected, rtol=2e-3), (corners.min(), corners.max(), expected)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_closed_furnace_that_reflects_everything_has_no_solution_and_says_so(method):
+    """ρ = 1 with nothing escaping: I − ρF is singular and light never settles. LU finds
+    the system singular; the iterative solvers stop at their limit short of the
+    tolerance. Each says so, with what to change, instead of handing back colours."""
+    with pytest.raises(SceneError, match="reflect all of it and none escapes") as raised:
+        bake(furnace_box(rho=1.0, emission=1.0), BakeSettings(patch_size=0.5, solver=method, tolerance=1e-6))
+    expected = "singular" if method == "lu" else "did not converge: residual"
+    assert expected in str(raised.value)
+
+
+def test_checked_refuses_non_finite_negative_and_unconverged_solutions():
+    ok = solvers.Solution(np.ones((2, 3)), "jacobi", 5, 1e-7)
+    assert solvers.checked(ok, 1e-6) is ok
+    for bad, words in [(solvers.Solution(np.full((2, 3), np.nan), "lu", 1, 0.0), "non-finite"),
+                       (solvers.Solution(np.array([[1.0] * 3, [-0.5] * 3]), "lu", 1, 0.0), "negative"),
+                       (solvers.Solution(np.ones((2, 3)), "jacobi", 10_000, 1e-4), "did not converge")]:
+        with pytest.raises(SceneError, match=words):
+            solvers.checked(bad, 1e-6)

@@ -103,8 +103,10 @@ def test_sparse_products_match_the_dense_rows():
 
 def test_memory_grows_linearly_for_sparse_and_quadratically_for_dense():
     settings = FormFactorSettings(rays=256)
-    assert estimate("sparse", 200_000, settings) == pytest.approx(2 * estimate("sparse", 100_000, settings))
-    assert estimate("dense", 20_000, settings) > 3.9 * estimate("dense", 10_000, settings)
+    fixed = estimate("sparse", 0, settings)                  # what any bake holds
+    assert estimate("sparse", 200_000, settings) - fixed == pytest.approx(
+        2 * (estimate("sparse", 100_000, settings) - fixed))
+    assert estimate("dense", 20_000, settings) - fixed > 3.9 * (estimate("dense", 10_000, settings) - fixed)
 
 
 def test_auto_chooses_a_method_that_fits_and_a_bake_over_budget_is_refused_first():
