@@ -313,11 +313,15 @@ def _worker_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_worker(args: argparse.Namespace) -> int:
+    from .farm.security import InsecureAddress
     from .farm.services import run_worker
 
     security = _farm_security("worker", args.tls_dir)
-    run_worker(args.scheduler, args.nthreads, args.memory_limit, security, args.name,
-               announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True))
+    try:
+        run_worker(args.scheduler, args.nthreads, args.memory_limit, security, args.name,
+                   announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True))
+    except InsecureAddress as error:           # a set-up to correct (exit 2), not a farm failure
+        raise GoralError(str(error)) from None
     return EXIT_OK
 
 

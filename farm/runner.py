@@ -27,27 +27,61 @@ PACKAGE = Path(__file__).resolve().parents[1]
 # (the scene's geometry, say) is sent to the workers once (see DaskRunner._share).
 SMALL = (int, float, str, bool, type(None), tuple)
 WATCH = 1.0  # seconds between looks at the workers while jobs run
+# A call whose jobs all stop finishing for this many times the longest one that did
+# (and at least the runner's timeout) is stuck: the workers running them are dropped,
+# and their jobs go to the others. Before any job finished, the limit is this many
+# times the timeout.
+STALL_FACTOR = 10
 IN_FLIGHT = 2  # jobs handed to each worker thread at once: one running, one ready behind it
 
 
 def code_fingerprint() -> tuple[str, str]:
-    """Goral's version and a hash of its engine and farm sources, as this process has them."""
+    """Goral's version and a hash of what "the same bits" depends on, as this process has
+    it: the engine and farm sources, and the numpy, embreex and BLAS they run on."""
     digest = hashlib.sha256()
     for path in sorted(PACKAGE.glob("core/*.py")) + sorted(PACKAGE.glob("farm/*.py")):
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
+    for library in _numeric_libraries():
+        digest.update(library.encode())
     return __version__, digest.hexdigest()[:16]
 
 
-def check_workers(client) -> int:
-    """Refuse workers that run other Goral code than this client; returns how many there are."""
+def _numeric_libraries() -> list[str]:
+    """numpy's and embreex's versions, and the BLAS numpy calls: its kind, version and the
+    kernels it picked for this CPU (OpenBLAS chooses them at run time)."""
+    from importlib import metadata
+
+    from threadpoolctl import threadpool_info
+
+    found = [f"numpy {np.__version__}", f"embreex {metadata.version('embreex')}"]
+    # Only numpy's own BLAS: which others are loaded (scipy's, say) depends on what this
+    # process has imported so far, not on what the jobs compute with.
+    found += sorted(f"{pool.get('internal_api')} {pool.get('version')} {pool.get('architecture')}"
+                    for pool in threadpool_info() if pool.get("user_api") == "blas"
+                    and Path(pool.get("filepath", "")).resolve().parent.name.startswith("numpy"))
+    return found
+
+
+def check_workers(client, announce=None) -> int:
+    """The workers that run this client's Goral, checked now and whenever one joins (see
+    farm/gate.py: the others never get a job); returns how many there are now. Refuses a
+    farm with none, and names the others through ``announce``."""
+    from .gate import SameGoral
+
     mine = code_fingerprint()
+    client.register_plugin(SameGoral(mine))
     theirs = client.run(code_fingerprint)
-    for address, fingerprint in sorted(theirs.items()):
-        if tuple(fingerprint) != mine:
-            raise FarmError(f"worker {address} runs Goral {fingerprint[0]} (code {fingerprint[1]}), this "
-                            f"client {mine[0]} (code {mine[1]}): install the same Goral on every machine")
-    return len(theirs)
+    others = sorted((address, tuple(f)) for address, f in theirs.items() if tuple(f) != mine)
+    if others and len(others) == len(theirs):
+        address, fingerprint = others[0]
+        raise FarmError(f"worker {address} runs Goral {fingerprint[0]} (code {fingerprint[1]}), this "
+                        f"client {mine[0]} (code {mine[1]}): install the same Goral on every machine")
+    for address, fingerprint in others:
+        if announce is not None:
+            announce(f"worker {address} runs other code ({fingerprint[0]}, code {fingerprint[1]}) and gets "
+                     "no job: install the same Goral, numpy and embreex on it")
+    return len(theirs) - len(others)
 
 
 class DaskRunner:
@@ -60,8 +94,12 @@ class DaskRunner:
     """
 
     def __init__(self, client, timeout: float = 60.0):
+        from .gate import resource_name
+
         self.client = client
         self.timeout = timeout
+        # Every job asks for this: only workers that run this client's code offer it.
+        self.resource = {resource_name(code_fingerprint()): 1}
         self.bake_id = uuid.uuid4().hex[:12]   # keys of one bake never collide with another's
         self._calls = 0                         # nor those of two stages, or two bakes, of one runner
         self._sent = 0
@@ -131,6 +169,8 @@ class DaskRunner:
         ended: queue.SimpleQueue = queue.SimpleQueue()
         finished = 0
         lonely_since = None
+        submitted: dict = {}
+        longest, progressed = 0.0, time.monotonic()
         try:
             with self._speaking(f"running {name} jobs"):
                 threads, looked = self._threads(), time.monotonic()
@@ -141,10 +181,20 @@ class DaskRunner:
                         # A key names a result in Dask: reusing one while its future is held
                         # would hand back the old result, so every call gets keys of its own.
                         future = self.client.submit(function, *args, key=f"{prefix}-{index}", pure=False,
-                                                    retries=2)
+                                                    retries=2, resources=self.resource)
                         running[future] = index
+                        submitted[future] = time.monotonic()
                         future.add_done_callback(ended.put)
                     done = _drain(ended, WATCH)
+                    now = time.monotonic()
+                    for future in done:
+                        longest = max(longest, now - submitted.pop(future, now))
+                    if done:
+                        progressed = now
+                    limit = max(self.timeout, STALL_FACTOR * longest) if longest else STALL_FACTOR * self.timeout
+                    if running and not done and now - progressed > limit:
+                        self._drop_workers_running(list(running), now - progressed)
+                        progressed = now
                     for future in done:
                         if future.status != "finished":
                             raise FarmError(f"a {name} job failed on the farm: {self._failure(future)}")
@@ -163,6 +213,24 @@ class DaskRunner:
         finally:
             for future in [*running, *call_only]:
                 future.release()
+
+    def _drop_workers_running(self, futures: list, stalled: float) -> None:
+        """Remove from the farm the workers running these jobs (they answer heartbeats but
+        finish nothing: paused at their memory limit, or stuck); the scheduler then gives
+        their jobs, and what they held, to the others."""
+        keys = [future.key for future in futures]
+
+        async def drop(dask_scheduler, keys=keys, stalled=stalled):       # sent by value
+            holders = {dask_scheduler.tasks[k].processing_on.address for k in keys
+                       if k in dask_scheduler.tasks and dask_scheduler.tasks[k].processing_on is not None}
+            for address in holders:
+                await dask_scheduler.remove_worker(address, stimulus_id=f"goral-stalled-{stalled:.0f}s", close=True)
+            return sorted(holders)
+
+        dropped = self.client.run_on_scheduler(drop, callback_timeout=self.timeout)
+        if dropped:
+            warnings.warn(f"dropped worker(s) {', '.join(dropped)}: no job finished for {stalled:.0f} s",
+                          RuntimeWarning, stacklevel=2)
 
     def _results(self, futures: list) -> list:
         """The values of finished jobs, brought here within the farm's timeout (a worker that
@@ -200,8 +268,18 @@ class DaskRunner:
         return f"it was {future.status} (its worker or its inputs were lost)"
 
     def _threads(self) -> int:
-        """Worker threads connected to the scheduler now (one round trip)."""
-        return sum(self.client.nthreads(callback_timeout=self.timeout).values())
+        """Threads of the workers connected now that run this client's code (one round trip)."""
+        return int(sum(self._approved().values()))
+
+    def _approved(self) -> dict[str, float]:
+        """The workers that run this client's code, with their threads (one round trip)."""
+        (name,) = self.resource
+
+        def offered(dask_scheduler):                   # sent by value: the scheduler needs no Goral
+            return {address: w.resources[name] for address, w in dask_scheduler.workers.items()
+                    if w.resources.get(name)}
+
+        return self.client.run_on_scheduler(offered, callback_timeout=self.timeout)
 
     @staticmethod
     def _shared_positions(jobs: Sequence[tuple]) -> set[int]:
@@ -247,11 +325,14 @@ class DaskRunner:
         self._sent += 1
         with warnings.catch_warnings():  # the warning advises scatter, which is the problem
             warnings.filterwarnings("ignore", message="Large object", category=UserWarning)
-            future = self.client.submit(_hold, value, key=f"goral-{self.bake_id}-shared-{self._sent}", pure=False)
+            future = self.client.submit(_hold, value, key=f"goral-{self.bake_id}-shared-{self._sent}", pure=False,
+                                        resources=self.resource)
         # Dask places a job only on workers that hold its inputs: with the value on one
         # worker, every other would wait to steal work. A worker that joins later gets
         # its copy with the first job it steals.
-        self.client.replicate([future], callback_timeout=self.timeout)
+        approved = list(self._approved())
+        if approved:
+            self.client.replicate([future], workers=approved, callback_timeout=self.timeout)
         return future
 
     def _check_alive(self, threads: int, lonely_since: float | None) -> float | None:
@@ -261,8 +342,9 @@ class DaskRunner:
         if lonely_since is None:
             return now
         if now - lonely_since > self.timeout:
-            raise FarmError(f"no worker has been connected to the scheduler for {self.timeout:.0f} s: "
-                            "start workers (python -m goral worker --scheduler ADDRESS) or raise --timeout")
+            raise FarmError(f"no worker running this Goral has been connected to the scheduler for "
+                            f"{self.timeout:.0f} s: start workers (python -m goral worker --scheduler ADDRESS) "
+                            "with the same Goral, or raise --timeout")
         return lonely_since
 
 

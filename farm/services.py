@@ -22,6 +22,7 @@ M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (mallo
 # whose profiles tell an operator nothing, and on a machine whose cores all work the
 # wake-ups come out of the jobs (a 2-worker form-factor stage took 1–8 % longer with
 # both on over three probes, bench/farm_probes.py).
+WORKER_TTL = "20s"
 QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
 
 
@@ -38,7 +39,10 @@ async def _scheduler(host, port, security, dashboard, address_file, announce):
     protocol = "tls" if security is not None else "tcp"
     # A bake copies its scene to every worker (DaskRunner._share), so that any of them
     # can take the next job; the memory manager's ReduceReplicas would drop the copies.
-    dask.config.set({"distributed.scheduler.active-memory-manager.policies": [], **QUIET})
+    # A worker whose heartbeats stop (stopped, or its machine gone) is dropped after
+    # WORKER_TTL rather than Dask's five minutes, and its jobs go to the others.
+    dask.config.set({"distributed.scheduler.active-memory-manager.policies": [],
+                     "distributed.scheduler.worker-ttl": WORKER_TTL, **QUIET})
     # Dask serves HTTP diagnostics even without the dashboard, outside TLS: keep it on loopback.
     scheduler = Scheduler(host=f"{protocol}://{host}", port=port, security=security,
                           dashboard=dashboard, dashboard_address="127.0.0.1:8787" if dashboard else "127.0.0.1:0")
@@ -80,10 +84,23 @@ async def _worker(scheduler_address, nthreads, memory_limit, security, name, ann
     import dask
     from distributed import Worker
 
+    from .gate import resource_name
+    from .runner import code_fingerprint
+    from .security import InsecureAddress
+
     dask.config.set(QUIET)
     loopback = scheduler_address.split("://")[-1].startswith(("127.", "localhost", "[::1]"))
+    if not loopback and security is None:
+        # Its peers reach it on every interface, and Dask runs the pickled code it receives.
+        raise InsecureAddress(f"refusing to join {scheduler_address} without TLS: a worker of a farm beyond "
+                              "this machine listens for its peers on the network, and Dask runs the code it "
+                              "receives; pass --tls-dir with the farm's certificates")
+    # Offered from the start (farm/gate.py checks it again): a job waiting for a worker of
+    # this code is placed the moment this one joins.
+    resources = {resource_name(code_fingerprint()): nthreads}
     worker = Worker(scheduler_address, nthreads=nthreads, memory_limit=memory_limit, security=security,
-                    name=name, host="127.0.0.1" if loopback else None, dashboard_address="127.0.0.1:0")
+                    name=name, host="127.0.0.1" if loopback else None, dashboard_address="127.0.0.1:0",
+                    resources=resources)
     async with worker:
         announce(f"worker {worker.address} joined {scheduler_address}")
         await _until_stopped(worker)

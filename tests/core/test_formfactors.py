@@ -105,9 +105,11 @@ def test_reciprocity_of_every_patch_pair_in_a_box():
     assert worst < 0.01
 
 
-@pytest.mark.parametrize("method, settings", [("analytic", {}), ("hemisphere", dict(rays=4096))])
-def test_closure_of_a_closed_box(method, settings):
-    _, matrix, escape = closed_box(method, **settings)
+def test_closure_of_a_closed_box():
+    """The analytic quadrature's rows add up to 1 only if it is right. (The hemisphere's
+    do by construction, every ray landing somewhere; it is checked against the closed
+    forms above instead.)"""
+    _, matrix, escape = closed_box("analytic")
     assert np.allclose(matrix.sum(axis=1), 1.0, atol=5e-3)
     assert np.all(escape == 0)
     assert np.all(np.diag(matrix) == 0)

@@ -150,17 +150,29 @@ def test_write_into_a_file_instead_of_a_folder_leaves_nothing(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["not_a_dir"]
 
 
-@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="needs a non-root POSIX user for chmod")
-def test_write_into_a_read_only_folder_leaves_nothing(tmp_path):
+@pytest.fixture
+def read_only_folder(tmp_path):
+    """A folder no one may add files to. As root (as tests run here and in CI) chmod
+    stops nobody, so the folder is made immutable (chattr +i), which stops root too."""
+    import subprocess
+
     folder = tmp_path / "ro"
     folder.mkdir()
-    folder.chmod(0o500)
-    try:
-        with pytest.raises(SceneError):
-            images.write_exr(folder / "a.exr", grey(RAMP))
-        assert list(folder.iterdir()) == []
-    finally:
+    if os.geteuid() == 0:
+        subprocess.run(["chattr", "+i", str(folder)], check=True, timeout=30)
+        yield folder
+        subprocess.run(["chattr", "-i", str(folder)], check=True, timeout=30)
+    else:
+        folder.chmod(0o500)
+        yield folder
         folder.chmod(0o700)
+
+
+def test_write_into_a_read_only_folder_leaves_nothing(read_only_folder):
+    for write, name in ((images.write_exr, "a.exr"), (images.write_png, "a.png")):
+        with pytest.raises(SceneError, match="writable"):
+            write(read_only_folder / name, grey(RAMP))
+    assert list(read_only_folder.iterdir()) == []
 
 
 @pytest.mark.parametrize("suffix", [".exr", ".png"])

@@ -328,6 +328,19 @@ def test_open_addresses_need_tls(host, tmp_path):
     check_listen_address(host, tmp_path)
 
 
+def test_a_worker_of_a_farm_beyond_this_machine_needs_tls():
+    """Its own listener would be open on the network: refused at once, exit 2, before it
+    listens or connects (192.0.2.1 is a documentation address nobody answers on)."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "goral", "worker", "--scheduler", "tcp://192.0.2.1:8786"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("goral: error: refusing to join tcp://192.0.2.1:8786 without TLS") and "--tls-dir" in last
+
+
 # --- the files -----------------------------------------------------------------------
 
 

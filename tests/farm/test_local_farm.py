@@ -117,7 +117,7 @@ def test_a_farm_that_loses_every_worker_finishes_on_a_new_one(in_process):
         finally:
             for worker in replacement:
                 worker.kill()
-                worker.wait()
+                worker.wait(timeout=30)
     assert replacement and victim.poll() is not None
     assert np.array_equal(F, expected.F)
     assert np.array_equal(result.corner_radiance, expected.corner_radiance)
@@ -127,7 +127,7 @@ def test_a_scheduler_without_workers_gives_up_after_the_timeout():
     with LocalFarm(workers=1) as farm:
         for worker in farm.worker_processes():
             worker.kill()
-            worker.wait()
+            worker.wait(timeout=30)
         with pytest.raises(FarmError, match="no worker"):
             with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir, timeout=3) as run:
                 bake(cornell_box(), SETTINGS, run=run)
@@ -193,38 +193,21 @@ def test_a_worker_can_live_in_a_blender_python(tmp_path):
             blender.wait(timeout=30)
 
 
-def pin(pid: int, core: int) -> None:
-    """Keep every thread of a process to one core (a process's affinity is per thread,
-    and a Dask worker computes in a thread of its own)."""
-    for thread in Path(f"/proc/{pid}/task").iterdir():
-        os.sched_setaffinity(int(thread.name), {core})
+def test_jobs_are_handed_out_as_workers_free_up_never_all_at_once():
+    """What lets a fast machine take more jobs than a slow one (bench/balance.py measures
+    the shares): the farm never holds more than IN_FLIGHT jobs per worker thread of a stage."""
+    from goral.farm.runner import IN_FLIGHT
 
+    with LocalFarm(workers=2) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
+        held = []
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores to slow one worker")
-def test_a_slowed_worker_takes_fewer_blocks():
-    # Worker 0 shares core 0 with a CPU-burning neighbour (half speed); worker 1 has core 1.
-    from distributed import get_task_stream
+        def look(stage, done, total):
+            if stage == "form_factors":
+                held.append(sum(len(keys) for keys in run.client.processing().values()))
 
-    cores = sorted(os.sched_getaffinity(0))[:2]
-    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
-    try:
-        with LocalFarm(workers=2) as farm:
-            slow, fast = farm.worker_processes()
-            settings = BakeSettings(patch_size=0.05, form_factors=FormFactorSettings(block_rows=8))
-            with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
-                run.client.wait_for_workers(2, timeout=60)
-                for pid, core in ((slow.pid, cores[0]), (burner.pid, cores[0]), (fast.pid, cores[1])):
-                    pin(pid, core)
-                names = {address: info["name"] for address, info in
-                         run.client.scheduler_info()["workers"].items()}
-                with get_task_stream(run.client) as stream:
-                    bake(cornell_box(), settings, run=run)
-            blocks = [names[task["worker"]] for task in stream.data if "compute_block" in task["key"]]
-    finally:
-        burner.kill()
-        burner.wait()
-    slow_share = blocks.count("local-0") / len(blocks)
-    assert len(blocks) >= 100 and slow_share <= 0.4, (slow_share, len(blocks))
+        settings = BakeSettings(patch_size=0.05, form_factors=FormFactorSettings(block_rows=8))
+        bake(cornell_box(), settings, run=run, progress=look)
+    assert len(held) >= 50 and 1 <= max(held) <= IN_FLIGHT * 2, (len(held), max(held))   # 2 threads
 
 
 def test_an_open_scheduler_without_tls_refuses_to_start():
@@ -271,30 +254,86 @@ def no_editable(script: str) -> str:
             "if 'editable' not in getattr(f, '__module__', '')]\n" + script)
 
 
-def test_a_worker_running_other_goral_code_is_refused(tmp_path):
+@pytest.fixture
+def stale_worker(tmp_path):
+    """Starts, on a farm, a worker running a copy of Goral one comment apart from this one."""
     import shutil
 
     stale = tmp_path / "stale" / "goral"
     shutil.copytree(Path(__file__).resolve().parents[2], stale,
-                    ignore=shutil.ignore_patterns(".venv", ".git", "out", "tests", "sample_scenes", "bench"))
+                    ignore=shutil.ignore_patterns(".venv", ".venv-lts", ".git", "out", "tests", "sample_scenes",
+                                                  "bench", "build", "dist"))
     with open(stale / "core" / "errors.py", "a") as source:
         source.write("\n# an older build of Goral\n")
-    with LocalFarm(workers=1) as farm:
+    started = []
+
+    def start(farm: LocalFarm) -> subprocess.Popen:
         script = no_editable(f"sys.path.insert(0, {str(stale.parent)!r})\n"
                              "from goral.farm.services import run_worker\n"
                              "from goral.farm.security import security_for\n"
                              f"run_worker({farm.address!r}, name='stale', "
                              f"security=security_for('worker', {str(farm.tls_dir)!r}))")
-        worker = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.DEVNULL)
-        try:
-            with farm.client() as client:
-                client.wait_for_workers(2, timeout=60)
-            with pytest.raises(FarmError, match=r"worker tls://127\.0\.0\.1:\d+ runs Goral 0\.1\.0 \(code "):
-                with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir):
-                    pass
-        finally:
-            worker.terminate()
-            worker.wait(timeout=30)
+        started.append(subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.DEVNULL))
+        return started[-1]
+
+    yield start
+    for worker in started:
+        worker.terminate()
+        worker.wait(timeout=30)
+
+
+def test_a_farm_of_other_goral_code_only_is_refused(stale_worker):
+    with LocalFarm(workers=1) as farm:
+        farm.worker_processes()[0].kill()
+        stale_worker(farm)
+        with farm.client() as client:
+            for _ in range(100):
+                names = {w["name"] for w in client.scheduler_info()["workers"].values()}
+                if names == {"stale"}:
+                    break
+                time.sleep(0.1)
+        with pytest.raises(FarmError, match=r"worker tls://127\.0\.0\.1:\d+ runs Goral 0\.1\.0 \(code "):
+            with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir):
+                pass
+
+
+def test_a_worker_of_other_code_beside_good_ones_gets_no_job(in_process, stale_worker):
+    """It is checked where it runs (sources, numpy, embreex, BLAS) and never offered a job;
+    the bake runs on the good worker and gives the same bits."""
+    expected, _ = in_process
+    with LocalFarm(workers=1) as farm:
+        stale_worker(farm)
+        with farm.client() as client:
+            client.wait_for_workers(2, timeout=60)
+        with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
+            result = bake(cornell_box(), SETTINGS, run=run)
+            F = result.form_factors
+            ran = {name: sum(1 for entry in run.client.run(lambda dask_worker: [
+                       k for k in dask_worker.state.tasks if str(k).startswith("goral-")])[address])
+                   for address, info in run.client.scheduler_info()["workers"].items()
+                   for name in [info["name"]]}
+    assert np.array_equal(F, expected.F)
+    assert ran["stale"] == 0 and ran["local-0"] > 0, ran
+
+
+def test_a_worker_of_other_code_that_joins_mid_bake_gets_no_job(stale_worker):
+    """The good worker killed and a stale one started mid-bake: the jobs wait for a worker
+    of this code, and the bake ends within its timeout saying so, not run on the stale one."""
+    with LocalFarm(workers=1) as farm:
+        good, = farm.worker_processes()
+        with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir, timeout=5) as run:
+
+            def swap(stage, done, total):
+                if stage == "form_factors" and done >= 2 and good.poll() is None:
+                    good.kill()
+                    stale_worker(farm)
+
+            started = time.monotonic()
+            with pytest.raises(FarmError, match="no worker running this Goral"):
+                bake(cornell_box(), SETTINGS, run=run, progress=swap)
+            assert time.monotonic() - started < 60
+            names = {w["name"] for w in run.client.scheduler_info()["workers"].values()}
+    assert names == {"stale"}
 
 
 def test_a_client_that_dies_leaves_nothing_on_the_workers():
@@ -369,7 +408,7 @@ def test_f_held_by_workers_that_all_died_is_made_again_on_a_new_one(in_process):
                                     SETTINGS.form_factors, run)
         victim, = farm.worker_processes()
         victim.kill()
-        victim.wait()
+        victim.wait(timeout=30)
         replacement = subprocess.Popen([sys.executable, "-m", "goral", "worker", "--scheduler", farm.address,
                                         "--tls-dir", str(farm.tls_dir)],
                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -377,7 +416,7 @@ def test_f_held_by_workers_that_all_died_is_made_again_on_a_new_one(in_process):
             F = matrix.dense()
         finally:
             replacement.kill()
-            replacement.wait()
+            replacement.wait(timeout=30)
     assert np.array_equal(F, expected.F)
 
 
@@ -517,3 +556,27 @@ def test_the_local_farm_refuses_a_client_without_its_credentials_and_runs_none_o
     for line in lines:
         assert " refused " in line and float(line.split()[-1]) < 10.0, line
     assert not marker.exists()
+
+
+def test_a_worker_stopped_mid_bake_is_dropped_and_the_bake_gives_the_same_bits(in_process):
+    """SIGSTOP (a frozen machine, say): its heartbeats stop, the scheduler drops it after
+    WORKER_TTL (20 s) and its jobs, and what it held, go to the other worker."""
+    expected, _ = in_process
+    with LocalFarm(workers=2) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
+        victim = farm.worker_processes()[1]
+        stopped = []
+
+        def stop_once(stage, done, total):
+            if stage == "form_factors" and done >= 2 and not stopped:
+                victim.send_signal(signal.SIGSTOP)
+                stopped.append(time.monotonic())
+
+        try:
+            result = bake(cornell_box(), SETTINGS, run=run, progress=stop_once)
+            F = result.form_factors
+            took = time.monotonic() - stopped[0]
+        finally:
+            victim.send_signal(signal.SIGCONT)
+    assert np.array_equal(F, expected.F)
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
+    assert took < 60, took                                 # 20 s to notice, then the rest of the bake

@@ -357,7 +357,7 @@ def test_cache_command_shows_and_clears(tmp_path, furnace):
     cache = tmp_path / "cache"
     assert blends.bake(furnace, "--patch-size", "0.5", "--cache", cache).returncode == 0
     run = lambda *a: subprocess.run([sys.executable, "-m", "goral", "cache", *a, "--cache", str(cache)],
-                                    capture_output=True, text=True)
+                                    capture_output=True, text=True, timeout=120)
     info = run("--info")
     assert info.returncode == 0 and "entries: 2" in info.stdout and str(cache) in info.stdout  # F, gather
     cleared = run("--clear")
