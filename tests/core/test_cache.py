@@ -130,8 +130,26 @@ def emptied(data: bytes) -> bytes:
     return b""
 
 
-@pytest.mark.parametrize("damage", [truncate, flip_payload_byte, bad_magic, wrong_version,
-                                    extended, emptied])
+def flipped_at(fraction: float):
+    """Damage: one bit flipped at this fraction of the file (0: its first byte)."""
+    def flip(data: bytes) -> bytes:
+        data = bytearray(data)
+        data[min(int(fraction * len(data)), len(data) - 1)] ^= 0x01
+        return bytes(data)
+    flip.__name__ = f"flip_at_{fraction:g}"
+    return flip
+
+
+def cut_at(fraction: float):
+    def cut(data: bytes) -> bytes:
+        return data[:int(fraction * len(data))]
+    cut.__name__ = f"cut_at_{fraction:g}"
+    return cut
+
+
+@pytest.mark.parametrize("damage", [truncate, flip_payload_byte, bad_magic, wrong_version, extended, emptied,
+                                    *(flipped_at(f) for f in (0.0, 0.01, 0.02, 0.05, 0.25, 0.5, 0.75, 0.999)),
+                                    *(cut_at(f) for f in (0.01, 0.3, 0.9))])
 def test_damaged_file_is_corrupt_removed_and_replaced(tmp_path, baked, damage):
     patches, settings, matrix, escape = baked
     cache = FormFactorCache(tmp_path)

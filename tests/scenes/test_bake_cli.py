@@ -412,3 +412,28 @@ def test_outputs_move_into_place_all_or_nothing(tmp_path, monkeypatch):
     assert not finals[1].exists() and not finals[2].exists()
     # Nothing else is left but the unmoved temporary, which the writer's own clean-up removes.
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([finals[0].name, staged[2][0].name])
+
+
+def test_a_read_only_cache_folder_costs_a_warning_not_the_bake(tmp_path, furnace):
+    """The bake succeeds and says once that its form factors could not be kept. (As root,
+    as tests run here and in CI, the folder is made immutable: chmod would stop nobody.)"""
+    import os
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    lock = ["chattr", "+i", str(cache)] if os.geteuid() == 0 else None
+    if lock:
+        subprocess.run(lock, check=True, timeout=30)
+    else:
+        cache.chmod(0o500)
+    try:
+        done = blends.bake(furnace, "--patch-size", "0.5", "--cache", cache, "-o", tmp_path / "o.blend")
+    finally:
+        if lock:
+            subprocess.run(["chattr", "-i", str(cache)], check=True, timeout=30)
+        else:
+            cache.chmod(0o700)
+    assert done.returncode == 0, done.stderr
+    warned = [line for line in done.stderr.splitlines() if line.startswith("goral: warning:")]
+    assert len(warned) == 1 and str(cache) in warned[0], done.stderr
+    assert (tmp_path / "o.blend").exists() and list(cache.iterdir()) == []
