@@ -203,6 +203,9 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     farm.add_argument("--workers", type=int, metavar="N",
                       help="size of the local farm (default: one worker per core; 0 runs jobs in this process)")
     farm.add_argument("--tls-dir", type=Path, metavar="DIR", help="client certificates from 'goral farm-certs DIR'")
+    farm.add_argument("--on-farm-loss", choices=("local", "fail"), default="local",
+                      help="when the farm's scheduler or every worker is lost mid-bake: finish the bake "
+                           "in this process (local, the default; same result) or stop with exit 3 (fail)")
     farm.add_argument("--timeout", type=float, default=60.0, metavar="SECONDS",
                       help="give up (exit 3) when no worker answers for this long (default: %(default)s)")
     parser.add_argument("--bake-copies", action="store_true",
@@ -243,7 +246,7 @@ def _run_bake(args: argparse.Namespace) -> int:
                           solver=args.solver, seed=args.seed,
                           frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report,
                           bake_copies=args.bake_copies, scheduler=args.scheduler, workers=args.workers,
-                          tls_dir=args.tls_dir, timeout=args.timeout)
+                          tls_dir=args.tls_dir, timeout=args.timeout, on_farm_loss=args.on_farm_loss)
     progress = ProgressPrinter(quiet=args.quiet)
     report = bake_file(options, progress=progress, warn=lambda m: print(f"goral: warning: {m}", file=sys.stderr))
     progress.note(f"baked {report['patches']} patches ({report['method']}), {report['rays']} rays; form-factor cache "

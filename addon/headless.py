@@ -75,6 +75,7 @@ class BakeOptions:
     tls_dir: Path | None = None
     timeout: float = 60.0
     worker_memory: str = "4GiB"                    # per worker of a local farm
+    on_farm_loss: str = "local"                    # finish here when the farm is lost, or "fail"
 
 
 def check_paths(options: BakeOptions) -> Path:
@@ -143,7 +144,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     _stage_done(progress, "export")
 
     cache = FormFactorCache(options.cache) if options.use_cache else None
-    with runner(options) as run:
+    with runner(options, announce=warn) as run:
         result = core_bake.bake(exported.scene, settings, run=run, progress=progress, cache=cache,
                                 announce=getattr(progress, "note", None))
         seconds["form_factors"] = result.seconds["form_factors"]      # a cache hit: its load and check
@@ -174,14 +175,15 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     return report
 
 
-def runner(options: BakeOptions):
-    """Where jobs run: here (--workers 0), a local farm on demand, or the given scheduler."""
+def runner(options: BakeOptions, announce=None):
+    """Where jobs run: here (--workers 0), a local farm on demand, or the given scheduler;
+    ``announce`` hears, in one line, a farm lost mid-bake and the bake finishing here."""
     if options.workers == 0 and options.scheduler is None:
         return contextlib.nullcontext(core_bake.run_here)
     from ..farm.session import OnDemandFarm
 
     return OnDemandFarm(options.scheduler, options.workers, options.tls_dir, options.timeout,
-                        options.worker_memory)
+                        options.worker_memory, options.on_farm_loss, announce)
 
 
 def _stage_done(progress, stage: str) -> None:

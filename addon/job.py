@@ -206,10 +206,12 @@ class BakeJob:
     def _run(self) -> None:
         try:
             self._tick("form_factors", 0, 1)
-            with runner(self.prepared.options) as run:        # this process, or the farm
+            notes: list[str] = []                               # a farm lost mid-bake, say
+            with runner(self.prepared.options, announce=notes.append) as run:   # this process, or the farm
                 result = core_bake.bake(self.prepared.exported.scene, self.prepared.settings, run=run,
                                         progress=self._tick, cache=self.prepared.cache, reuse=self.reuse,
                                         preview=self._preview if self.live else None)
+            result.warnings.extend(notes)
             if self._stop.is_set():
                 raise Cancelled
             self._messages.put(("done", result))

@@ -17,3 +17,7 @@ class CacheError(GoralError):
 
 class FarmError(GoralError):
     """The farm could not run the bake's jobs."""
+
+
+class FarmLost(FarmError):
+    """The farm went away mid-bake: its scheduler, or every worker that runs this Goral."""

@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .. import __version__
-from ..core.errors import FarmError
+from ..core.errors import FarmError, FarmLost
 
 PACKAGE = Path(__file__).resolve().parents[1]
 # Arguments of these types travel inside each job; anything else that several jobs share
@@ -196,8 +196,10 @@ class DaskRunner:
                         self._drop_workers_running(list(running), now - progressed)
                         progressed = now
                     for future in done:
-                        if future.status != "finished":
+                        if future.status == "error":       # the job's own error, on every worker tried
                             raise FarmError(f"a {name} job failed on the farm: {self._failure(future)}")
+                        if future.status != "finished":
+                            raise FarmLost(f"a {name} job was lost on the farm: {self._failure(future)}")
                     values = done if keep else self._results(done)
                     for future, value in zip(done, values):
                         results[running.pop(future)] = value
@@ -248,10 +250,10 @@ class DaskRunner:
         except FarmError:
             raise
         except TimeoutError:
-            raise FarmError(f"the farm did not answer within {self.timeout:.0f} s while {what}: a worker or "
-                            "the network may hang; check the farm, or raise --timeout") from None
+            raise FarmLost(f"the farm did not answer within {self.timeout:.0f} s while {what}: a worker or "
+                           "the network may hang; check the farm, or raise --timeout") from None
         except (OSError, FutureCancelledError) as error:
-            raise FarmError(f"lost the farm while {what}: {self._lost(error)}") from None
+            raise FarmLost(f"lost the farm while {what}: {self._lost(error)}") from None
 
     def _lost(self, error: BaseException) -> str:
         """What was lost: the scheduler (the client no longer reaches it) or workers."""
@@ -342,7 +344,7 @@ class DaskRunner:
         if lonely_since is None:
             return now
         if now - lonely_since > self.timeout:
-            raise FarmError(f"no worker running this Goral has been connected to the scheduler for "
+            raise FarmLost(f"no worker running this Goral has been connected to the scheduler for "
                             f"{self.timeout:.0f} s: start workers (python -m goral worker --scheduler ADDRESS) "
                             "with the same Goral, or raise --timeout")
         return lonely_since

@@ -6,7 +6,7 @@ import asyncio
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..core.errors import FarmError
+from ..core.errors import FarmError, FarmLost
 from ..core.bake import usable_cores
 from .local import LocalFarm
 from .runner import DaskRunner, check_workers
@@ -105,42 +105,113 @@ async def _knock(address: str, security, timeout: float) -> None:
 # live on its workers.
 FARM_MIN_JOBS = 16
 HEAVY_JOBS = {"compute_block", "gather_block"}
+LOSS_POLICIES = ("local", "fail")
 
 
 class OnDemandFarm:
     """The default runner: jobs run here until a stage is big enough to pay for a farm,
-    which is then started once (locally, or by connecting to ``scheduler``) and reused."""
+    which is then started once (locally, or by connecting to ``scheduler``) and reused.
+
+    When the farm is lost mid-bake (its scheduler, or every worker), ``on_farm_loss``
+    says what happens: "local" (the default) finishes the bake in this process, making
+    again from their jobs whatever results the farm held (jobs are pure functions, so the
+    bits are the same); "fail" raises the FarmLost. ``announce`` hears the switch, in one line.
+    """
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None,
-                 tls_dir: Path | None = None, timeout: float = 60.0, memory_limit: str = "4GiB"):
+                 tls_dir: Path | None = None, timeout: float = 60.0, memory_limit: str = "4GiB",
+                 on_farm_loss: str = "local", announce=None):
+        if on_farm_loss not in LOSS_POLICIES:
+            raise FarmError(f"unknown --on-farm-loss {on_farm_loss!r}: use one of {', '.join(LOSS_POLICIES)}")
         self.options = dict(scheduler=scheduler, workers=workers, tls_dir=tls_dir, timeout=timeout,
                             memory_limit=memory_limit)
         self.always = scheduler is not None or workers is not None
+        self.on_farm_loss = on_farm_loss
+        self.announce = announce
+        self.lost: str | None = None                  # why the farm was given up, once it was
         self._context = None
         self._runner = None
+        self._recipes: dict = {}                      # a kept result's key: (function, its job)
+        self._remade: dict = {}                       # a kept result's key: its value, made here
 
     def __enter__(self) -> OnDemandFarm:
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._context is not None:
-            self._context.__exit__(*exc)
-            self._context = self._runner = None
+        self._close(*exc)
 
     def __call__(self, function, jobs, on_done=None) -> list:
-        return self._for(function, jobs)(function, jobs, on_done)
+        return self._guarded(lambda runner: runner(function, self._here(jobs, runner), on_done), function, jobs)
 
     def keep(self, function, jobs, on_done=None) -> list:
-        return self._for(function, jobs).keep(function, jobs, on_done)
+        handles = self._guarded(lambda runner: runner.keep(function, self._here(jobs, runner), on_done),
+                                function, jobs)
+        for handle, job in zip(handles, jobs):
+            key = getattr(handle, "key", None)
+            if key is not None:
+                self._recipes[key] = (function, job)
+        return handles
 
     def groups(self, handles) -> list[list[int]]:
-        return self._holder().groups(handles)
+        return self._guarded(lambda runner: runner.groups(self._here(handles, runner, flat=True)))
 
     def fetch(self, handles) -> list:
-        return self._holder().fetch(handles)
+        return self._guarded(lambda runner: runner.fetch(self._here(handles, runner, flat=True)))
 
     def release(self, handles) -> None:
-        self._holder().release(handles)
+        if self._runner is not None:
+            self._runner.release(handles)
+
+    def _guarded(self, call, function=None, jobs=()):
+        """``call(runner)`` on the runner for these jobs; if the farm is lost meanwhile,
+        again here (policy "local") or the loss raised (policy "fail")."""
+        from ..core.bake import run_here
+
+        runner = self._for(function, jobs) if function is not None else self._holder()
+        if runner is run_here:
+            return call(run_here)
+        try:
+            return call(runner)
+        except FarmLost as error:
+            if self.on_farm_loss == "fail":
+                raise
+            self._give_up(error)
+            return call(run_here)
+
+    def _give_up(self, error: FarmLost) -> None:
+        self.lost = str(error)
+        if self.announce is not None:
+            self.announce(f"{error}; finishing the bake in this process")
+        self._close(None, None, None)
+
+    def _here(self, items, runner, flat: bool = False):
+        """Jobs (or handles, ``flat``) as ``runner`` can take them: for this process, every
+        result the lost farm held made again from its own job."""
+        from ..core.bake import run_here
+
+        if runner is not run_here or not self._recipes:
+            return items
+        if flat:
+            return [self._remake(item) for item in items]
+        return [tuple(self._remake(value) for value in job) for job in items]
+
+    def _remake(self, value):
+        key = getattr(value, "key", None)
+        if key is None or key not in self._recipes:
+            return value
+        if key not in self._remade:
+            function, job = self._recipes[key]
+            self._remade[key] = function(*(self._remake(v) for v in job))
+        return self._remade[key]
+
+    def _close(self, *exc) -> None:
+        if self._context is not None:
+            context, self._context, self._runner = self._context, None, None
+            try:
+                context.__exit__(*exc)
+            except FarmError:
+                if self.lost is None:
+                    raise
 
     def _holder(self):
         """The runner that holds kept results: the farm once started, else this process."""
@@ -156,6 +227,8 @@ class OnDemandFarm:
         from ..core.bake import run_here
 
         heavy = getattr(function, "__name__", "") in HEAVY_JOBS
+        if self.lost is not None:
+            return run_here                   # the farm was given up: everything here from now on
         if self._runner is None and (self.always or (heavy and len(jobs) >= FARM_MIN_JOBS)):
             self._context = farm_runner(**self.options)
             self._runner = self._context.__enter__()

@@ -454,15 +454,15 @@ def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_for_big_one
     assert goral_children() == []
 
 
-def test_a_scheduler_lost_mid_bake_exits_3_with_one_line_naming_it(tmp_path):
-    """The farm's scheduler killed during the form factors: exit 3, no output, and the
-    last line says the scheduler stopped answering, with none of Dask's tracebacks."""
+def bake_losing_the_scheduler(tmp_path, *flags) -> tuple[int, str, Path]:
+    """A CLI bake on a farm whose scheduler is killed during the form factors: its exit
+    code, what it printed after the kill, and where its output would be."""
     source = Path(__file__).resolve().parents[2] / "sample_scenes" / "cornell_box.blend"
     output = tmp_path / "o.blend"
     with LocalFarm(workers=1) as farm:
         bake_process = subprocess.Popen(
             [sys.executable, "-m", "goral", "bake", str(source), "-o", str(output), "--scheduler", farm.address,
-             "--tls-dir", str(farm.tls_dir), "--timeout", "10", "--no-cache", "--patch-size", "0.03"],
+             "--tls-dir", str(farm.tls_dir), "--timeout", "10", "--no-cache", "--patch-size", "0.03", *flags],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             before = []
@@ -472,15 +472,53 @@ def test_a_scheduler_lost_mid_bake_exits_3_with_one_line_naming_it(tmp_path):
                     farm.processes[0].kill()                  # the scheduler
                     break
             after = bake_process.stderr.read()
-            code = bake_process.wait(timeout=120)
+            code = bake_process.wait(timeout=300)
         finally:
             bake_process.kill()
     assert any(line.startswith("form factors:") for line in before), "".join(before)
-    assert code == 3, after
-    lines = [line for line in after.splitlines() if line.strip() and not line.startswith("form factors:")]
-    assert len(lines) == 1 and "Traceback" not in after, after
+    lines = [line for line in after.splitlines() if line.strip() and not line.startswith(("form factors:",
+                                                                                              "final gather:"))]
+    assert "Traceback" not in after, after
+    return code, lines, output
+
+
+def test_a_scheduler_lost_mid_bake_with_on_farm_loss_fail_exits_3_with_one_line_naming_it(tmp_path):
+    code, lines, output = bake_losing_the_scheduler(tmp_path, "--on-farm-loss", "fail")
+    assert code == 3 and len(lines) == 1, lines
     assert lines[0].startswith("goral: error:") and "scheduler" in lines[0] and "stopped answering" in lines[0]
     assert not output.exists()
+
+
+def test_a_scheduler_lost_mid_bake_is_one_warning_and_the_bake_finishes_here(tmp_path):
+    code, lines, output = bake_losing_the_scheduler(tmp_path)
+    assert code == 0, lines
+    warned = [line for line in lines if line.startswith("goral: warning:")]
+    assert len(warned) == 1 and "stopped answering" in warned[0] and "finishing the bake in this process" in \
+        warned[0], lines
+    assert output.exists()
+
+
+def test_a_bake_that_loses_its_farm_finishes_here_with_the_same_bits(in_process):
+    """Every worker killed during the form factors, none to replace them: after the
+    timeout the bake goes on in this process, making again the blocks the farm held."""
+    from goral.farm.session import OnDemandFarm
+
+    expected, _ = in_process
+    heard = []
+    with LocalFarm(workers=1) as farm:
+        with OnDemandFarm(farm.address, tls_dir=farm.tls_dir, timeout=3, announce=heard.append) as run:
+            victim, = farm.worker_processes()
+
+            def kill_once(stage, done, total):
+                if stage == "form_factors" and done >= 2 and victim.poll() is None:
+                    victim.kill()
+
+            result = bake(cornell_box(), SETTINGS, run=run, progress=kill_once)
+            F = result.form_factors
+            assert run.lost is not None
+    assert len(heard) == 1 and "finishing the bake in this process" in heard[0], heard
+    assert np.array_equal(F, expected.F)
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
 
 
 @pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
