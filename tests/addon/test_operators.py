@@ -1,6 +1,7 @@
 """Goral's operators as a script and the UI call them (bpy.ops, and the modal bake driven
 by synthetic TIMER and ESC events, since timers do not fire in the bpy module)."""
 
+import re
 import shutil
 import sys
 import time
@@ -317,14 +318,14 @@ def test_local_workers_are_listed_bake_the_same_colours_and_are_gone_after(corne
         listed = [message for _, message in tester.reports]
         assert sum("1 threads, same Goral" in line for line in listed) == 2, listed
         assert "2 workers on this computer" in listed[-1]
-        operator, seen = FakeOperator(), []
+        operator, seen = FakeOperator(), set()
         assert operators.start(operator, bpy.context)
         outcome = {"RUNNING_MODAL"}
         while outcome == {"RUNNING_MODAL"}:
-            seen.append(sum(" worker " in line for line in goral_children()))
+            seen.update(re.findall(r" worker .* --name (local-\d+)", " \n".join(goral_children())))
             outcome = operators.GORAL_OT_bake.modal(operator, bpy.context, SimpleNamespace(type="TIMER"))
             time.sleep(0.02)
-        assert outcome == {"FINISHED"} and max(seen) == 2
+        assert outcome == {"FINISHED"} and seen == {"local-0", "local-1"}, seen
         assert attributes(cornell) == in_blender
         assert not goral_children()
     finally:
