@@ -37,10 +37,12 @@ class LocalFarm:
     python : the interpreter that runs them (this one by default)
     nthreads : threads per worker (one: two Embree scenes scale, two threads on one do not)
     tls_dir : certificates from ``goral farm-certs`` to use instead of the farm's own
+    tls : False for plain TCP, which any user of the machine could use: only for
+        bench/tls.py, which measures what TLS costs
     """
 
     def __init__(self, workers: int = 2, memory_limit: str = "4GiB", python: str | None = None,
-                 nthreads: int = 1, tls_dir: Path | None = None):
+                 nthreads: int = 1, tls_dir: Path | None = None, tls: bool = True):
         if workers < 1:
             raise FarmError(f"a local farm needs at least one worker, got {workers}")
         self.workers = workers
@@ -48,7 +50,7 @@ class LocalFarm:
         self.python = python or _python()
         self.nthreads = nthreads
         self.folder = Path(tempfile.mkdtemp(prefix="goral-farm-"))      # mode 0700
-        self.tls_dir = tls_dir or self.folder / "tls"
+        self.tls_dir = (tls_dir or self.folder / "tls") if tls else None
         self.address: str | None = None
         self.processes: list[subprocess.Popen] = []
         self.keep_logs = False
@@ -65,11 +67,11 @@ class LocalFarm:
         self.close()
 
     def start(self) -> str:
-        if not self.tls_dir.exists():
+        if self.tls_dir is not None and not self.tls_dir.exists():
             from .certs import write_farm_certificates
 
             write_farm_certificates(self.tls_dir, hosts=("127.0.0.1", "localhost"), days=2)
-        tls = ["--tls-dir", str(self.tls_dir)]
+        tls = [] if self.tls_dir is None else ["--tls-dir", str(self.tls_dir)]
         address_file = self.folder / "scheduler-address"
         self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file), *tls],
                                           self.folder / "scheduler.log"))
@@ -95,7 +97,8 @@ class LocalFarm:
 
         from .security import security_for
 
-        return Client(self.address, security=security_for("client", self.tls_dir), timeout=timeout,
+        security = None if self.tls_dir is None else security_for("client", self.tls_dir)
+        return Client(self.address, security=security, timeout=timeout,
                       set_as_default=False)
 
     def close(self) -> None:
