@@ -17,6 +17,7 @@ EXIT_OK = 0
 EXIT_USAGE = 2
 EXIT_FARM = 3
 EXIT_INTERRUPTED = 130
+MAX_FRAME = 1_048_574           # Blender's MAXFRAME
 EXIT_TERMINATED = 143          # 128 + SIGTERM, as a shell reports a process it ended
 
 
@@ -235,9 +236,15 @@ def _run_bake(args: argparse.Namespace) -> int:
     if args.patch_size is not None and not args.patch_size > 0:
         raise GoralError(f"--patch-size must be a positive number of metres, got {args.patch_size}")
     for flag, value, least in (("--rays", args.rays, 1), ("--gather-rays", args.gather_rays, 0),
-                               ("--refine", args.refine, 0), ("--element-budget", args.element_budget, 1)):
+                               ("--refine", args.refine, 0), ("--element-budget", args.element_budget, 1),
+                               ("--workers", args.workers, 0), ("--seed", args.seed, 0)):
         if value is not None and value < least:
             raise GoralError(f"{flag} must be at least {least}, got {value}")
+    if not args.timeout > 0:
+        raise GoralError(f"--timeout must be more than 0 seconds, got {args.timeout}")
+    if args.frame is not None and abs(args.frame) > MAX_FRAME:
+        raise GoralError(f"--frame must be between -{MAX_FRAME} and {MAX_FRAME} (Blender's frame range), "
+                         f"got {args.frame}")
     options = BakeOptions(input=args.scene, output=args.output, renders=args.render,
                           resolution=args.resolution, quality=args.quality, patch_size=args.patch_size,
                           aa=args.aa, method=args.method, rays=args.rays, gather_rays=args.gather_rays,

@@ -183,6 +183,9 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
     local = _get(mesh.vertices, "co", v * 3, np.float64).reshape(v, 3)
     starts = _get(mesh.polygons, "loop_start", p, np.int64)
     totals = _get(mesh.polygons, "loop_total", p, np.int64)
+    if totals.max() > MAX_FACE_CORNERS:
+        raise SceneError(f"object {obj.name!r} has a face of {int(totals.max()):,} corners, more than the "
+                         f"{MAX_FACE_CORNERS:,} Goral bakes: triangulate it (Face > Triangulate Faces) or cut it up")
     loop_vertex = _get(mesh.loops, "vertex_index", loops, np.int64)
     loop_of_corner = _polygon_order(starts, totals, mirrored=np.linalg.det(matrix[:3, :3]) < 0)
     material_index = _get(mesh.polygons, "material_index", p, np.int64)
@@ -199,6 +202,7 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
             all_uv = _get(layer.uv, "vector", loops * 2, np.float64).reshape(loops, 2)
             uv[chosen] = all_uv[chosen]
     world = local @ matrix[:3, :3].T + matrix[:3, 3]
+    _check_surfaces(obj, world, surfaces)
     # Per-slot tables, looked up per face: no Python loop over the faces.
     slot_rho = np.array([s.rho for s in surfaces], float).reshape(-1, 3)
     slot_emission = np.array([s.emission for s in surfaces], float).reshape(-1, 3)
@@ -224,6 +228,36 @@ def _mesh_arrays(mesh, matrix: np.ndarray, obj, reader: MaterialReader) -> dict 
         "corner_vertex_local": loop_vertex[loop_of_corner], "polygon_count": p,
         "material_index": material_index, "surfaces": surfaces,
     }
+
+
+# Faces beyond this many corners are refused: splitting one into patches costs time and
+# memory that grow faster than its corners (a face of a million took all of 24 GiB).
+MAX_FACE_CORNERS = 10_000
+# Scene units from the origin beyond which a vertex is refused: Embree works in float32,
+# whose steps there (about 0.06) would be coarser than many objects.
+MAX_COORDINATE = 1e6
+
+
+def _check_surfaces(obj, world: np.ndarray, surfaces: list) -> None:
+    """An object's bad values, named with the object (and material) and what to do."""
+    if not np.isfinite(world).all():
+        raise SceneError(f"object {obj.name!r} has vertices with NaN or infinite coordinates: fix or delete them "
+                         "(Mesh > Clean Up), or exclude the object from render")
+    far = float(np.abs(world).max(initial=0.0))
+    if far > MAX_COORDINATE:
+        raise SceneError(f"object {obj.name!r} has vertices {far:.3g} units from the origin, beyond the "
+                         f"{MAX_COORDINATE:.0e} Goral bakes to float32 precision: move the scene nearer the "
+                         "origin, or apply a smaller scale")
+    for slot, surface in enumerate(surfaces):
+        name = obj.material_slots[slot].material.name if slot < len(obj.material_slots) and \
+            obj.material_slots[slot].material is not None else "(none)"
+        rho, emission = np.asarray(surface.rho, float), np.asarray(surface.emission, float)
+        if not (np.isfinite(rho).all() and (rho >= 0).all() and (rho <= 1).all()):
+            raise SceneError(f"material {name!r} of object {obj.name!r} reflects {np.round(rho, 3).tolist()}: "
+                             "give it a Base Color with every channel between 0 and 1")
+        if not (np.isfinite(emission).all() and (emission >= 0).all()):
+            raise SceneError(f"material {name!r} of object {obj.name!r} emits {np.round(emission, 3).tolist()}: "
+                             "give it an Emission Strength and Color of 0 or more")
 
 
 def _polygon_order(starts: np.ndarray, totals: np.ndarray, mirrored: bool) -> np.ndarray:

@@ -25,6 +25,12 @@ def export_lights(depsgraph: bpy.types.Depsgraph, warnings: list[str]) -> tuple[
         power = np.array(light.color[:3], float) * light.energy * 2.0 ** getattr(light, "exposure", 0.0)
         axis = -matrix[:3, 2] / np.linalg.norm(matrix[:3, 2])
         position = matrix[:3, 3]
+        if not np.isfinite(matrix).all():
+            raise SceneError(f"light {obj.name!r} has a NaN or infinite location, rotation or scale: fix its "
+                             "transform (Object > Clear), or delete it")
+        if not (np.isfinite(power).all() and (power >= 0).all()):
+            raise SceneError(f"light {obj.name!r} has a power of {light.energy:g} W and colour "
+                             f"{[round(c, 3) for c in light.color[:3]]}: set both to 0 or more")
         if light.type in {"POINT", "SPOT"}:
             lamp = {"kind": light.type.lower(), "position": position, "direction": axis, "power": power,
                     "radius": light.shadow_soft_size, "soft_falloff": getattr(light, "use_soft_falloff", True)}

@@ -618,3 +618,22 @@ def test_a_worker_stopped_mid_bake_is_dropped_and_the_bake_gives_the_same_bits(i
     assert np.array_equal(F, expected.F)
     assert np.array_equal(result.corner_radiance, expected.corner_radiance)
     assert took < 60, took                                 # 20 s to notice, then the rest of the bake
+
+
+def test_a_job_that_fails_on_every_worker_is_its_own_error_not_a_lost_farm():
+    """Dask tries it three times; the error that stops the bake is the job's own, and the
+    on-demand farm does not take it for a loss (it would fail here just the same)."""
+    import math
+
+    from goral.core.errors import FarmLost
+    from goral.farm.session import OnDemandFarm
+
+    with LocalFarm(workers=1) as farm:
+        with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
+            with pytest.raises(FarmError, match="a sqrt job failed on the farm: math domain error") as raised:
+                run(math.sqrt, [(4.0,), (-1.0,)])
+            assert not isinstance(raised.value, FarmLost)
+        with OnDemandFarm(farm.address, tls_dir=farm.tls_dir) as run:
+            with pytest.raises(FarmError, match="math domain error"):
+                run(math.sqrt, [(-1.0,)])
+            assert run.lost is None

@@ -169,16 +169,86 @@ def unpainted(tmp_path):
     return blends.save(tmp_path / "unpainted.blend")
 
 
+def lit(scene):
+    blends.plane(scene, "Lamp", size=0.5, z=2.0, mat=blends.material("Glow", emission=(1, 1, 1), strength=5.0))
+
+
+def far_away(tmp_path):
+    scene = blends.empty_scene()
+    lit(scene)
+    blends.plane(scene, "Far", mat=blends.material("Grey")).data.vertices[0].co = (1e12, 0.0, 0.0)
+    return blends.save(tmp_path / "far.blend")
+
+
+def infinite_vertex(tmp_path):
+    scene = blends.empty_scene()
+    lit(scene)
+    blends.plane(scene, "Inf", mat=blends.material("Grey")).data.vertices[1].co = (float("inf"), 0.0, 0.0)
+    return blends.save(tmp_path / "inf.blend")
+
+
+def million_corners(tmp_path):
+    """One face of a million corners (a disc), built in bulk."""
+    scene = blends.empty_scene()
+    lit(scene)
+    n = 1_000_000
+    angle = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    mesh = bpy.data.meshes.new("Disc")
+    mesh.vertices.add(n)
+    mesh.vertices.foreach_set("co", np.stack([np.cos(angle), np.sin(angle), np.zeros(n)], 1).ravel())
+    mesh.loops.add(n)
+    mesh.loops.foreach_set("vertex_index", np.arange(n))
+    mesh.polygons.add(1)
+    mesh.polygons.foreach_set("loop_start", [0])
+    mesh.polygons.foreach_set("loop_total", [n])
+    mesh.update(calc_edges=True)
+    disc = bpy.data.objects.new("Disc", mesh)
+    scene.collection.objects.link(disc)
+    disc.data.materials.append(blends.material("Grey"))
+    return blends.save(tmp_path / "million.blend")
+
+
+def nan_colour(tmp_path):
+    scene = blends.empty_scene()
+    lit(scene)
+    blends.plane(scene, "Odd", mat=blends.material("NaN Paint", base=(float("nan"), 0.5, 0.5)))
+    return blends.save(tmp_path / "nancolour.blend")
+
+
+def negative_emission(tmp_path):
+    scene = blends.empty_scene()
+    blends.plane(scene, "Floor", mat=blends.material("Grey"))
+    blends.plane(scene, "Sink", z=2, mat=blends.material("Sink", emission=(1, 1, 1), strength=-3.0))
+    return blends.save(tmp_path / "sink.blend")
+
+
+def negative_lamp(tmp_path):
+    scene = blends.empty_scene()
+    blends.plane(scene, "Floor", mat=blends.material("Grey"))
+    data = bpy.data.lights.new("Dark", "POINT")
+    data.energy = -100.0
+    lamp = bpy.data.objects.new("Dark", data)
+    lamp.location = (0.0, 0.0, 2.0)
+    scene.collection.objects.link(lamp)
+    return blends.save(tmp_path / "dark.blend")
+
+
 @pytest.mark.parametrize("build, extra, message", [
     (unlit, [], "goral: error: nothing lights the scene: give a material emission, add a light, or set a "
                 "world colour"),
     (no_mesh, [], "goral: error: scene 'Scene' has no mesh enabled for render"),
-    (nan_vertices, [], "goral: error: vertices 2..2 have NaN or infinite coordinates"),
+    (nan_vertices, [], "goral: error: object 'Broken' has vertices with NaN or infinite coordinates"),
     (zero_area, [], "goral: error: all 1 faces have zero area"),
     (no_camera, ["--render", "view.png"], "goral: error: scene 'Scene' has no camera to render from"),
     (linked_mesh, [], "goral: error: object 'Shared' uses a library-linked mesh"),
     (unpainted, [], "goral: error: object 'Bare': its material reads the Color Attribute 'Col', which the "
                     "mesh does not have"),
+    (far_away, [], "goral: error: object 'Far' has vertices 1e+12 units from the origin"),
+    (infinite_vertex, [], "goral: error: object 'Inf' has vertices"),
+    (million_corners, [], "goral: error: object 'Disc' has a face of 1,000,000 corners, more than the 10,000"),
+    (nan_colour, [], "goral: error: material 'NaN Paint' of object 'Odd' reflects [nan, 0.5, 0.5]"),
+    (negative_emission, [], "goral: error: material 'Sink' of object 'Sink' emits [-3.0, -3.0, -3.0]"),
+    (negative_lamp, [], "goral: error: light 'Dark' has a power of -100 W"),
 ])
 def test_bad_scenes_fail_with_one_clear_line_and_write_nothing(tmp_path, build, extra, message):
     source = build(tmp_path)
@@ -201,6 +271,19 @@ def test_bad_scenes_fail_with_one_clear_line_and_write_nothing(tmp_path, build, 
     (["FURNACE", "--method", "dense", "--solver", "lu", "--patch-size", "0.01", "--memory-budget", "1GiB"],
      "goral: error: 60000 patches by the dense method need about"),  # ≥ 28 bytes × 60000² ≈ 94 GiB
     (["FURNACE", "--method", "sparse", "--solver", "lu"], "goral: error: the sparse method solves by Jacobi"),
+    (["FURNACE", "--render", "v.png", "--resolution", "0x0"], "goral: error: argument --resolution: resolution "
+                                                              "must be at least 1x1"),
+    (["FURNACE", "--aa", "0"], "goral: error: --aa must be at least 1, got 0"),
+    (["FURNACE", "--patch-size", "-1"], "goral: error: --patch-size must be a positive number of metres"),
+    (["FURNACE", "--gather-rays", "-1"], "goral: error: --gather-rays must be at least 0"),
+    (["FURNACE", "--refine", "-1"], "goral: error: --refine must be at least 0"),
+    (["FURNACE", "--element-budget", "0"], "goral: error: --element-budget must be at least 1"),
+    (["FURNACE", "--workers", "-1"], "goral: error: --workers must be at least 0, got -1"),
+    (["FURNACE", "--seed", "-1"], "goral: error: --seed must be at least 0, got -1"),
+    (["FURNACE", "--timeout", "0"], "goral: error: --timeout must be more than 0 seconds"),
+    (["FURNACE", "--frame", "99999999999"], "goral: error: --frame must be between -1048574 and 1048574"),
+    (["FURNACE", "--quality", "ultra"], "goral: error: argument --quality: invalid choice"),
+    (["FURNACE", "--on-farm-loss", "retry"], "goral: error: argument --on-farm-loss: invalid choice"),
 ])
 def test_bad_command_lines_exit_2(tmp_path, furnace, arguments, message):
     (tmp_path / "notes.txt").write_text("not a scene")
@@ -437,3 +520,72 @@ def test_a_read_only_cache_folder_costs_a_warning_not_the_bake(tmp_path, furnace
     warned = [line for line in done.stderr.splitlines() if line.startswith("goral: warning:")]
     assert len(warned) == 1 and str(cache) in warned[0], done.stderr
     assert (tmp_path / "o.blend").exists() and list(cache.iterdir()) == []
+
+
+def non_manifold(tmp_path):
+    """Three faces on one edge."""
+    scene = blends.empty_scene()
+    lit(scene)
+    blends.mesh_object(scene, "Fins", [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1)],
+                       [(0, 1, 2), (0, 1, 3), (0, 1, 4)], blends.material("Grey"))
+    return blends.save(tmp_path / "fins.blend")
+
+
+def self_intersecting(tmp_path):
+    """Two quads through each other."""
+    scene = blends.empty_scene()
+    lit(scene)
+    blends.mesh_object(scene, "Cross", [(-1, 0, 0), (1, 0, 0), (1, 0, 1), (-1, 0, 1), (0, -1, 0), (0, 1, 0),
+                                        (0, 1, 1), (0, -1, 1)], [(0, 1, 2, 3), (4, 5, 6, 7)], blends.material("Grey"))
+    return blends.save(tmp_path / "cross.blend")
+
+
+def some_degenerate(tmp_path):
+    """A good quad and a zero-area triangle in one mesh."""
+    scene = blends.empty_scene()
+    lit(scene)
+    blends.mesh_object(scene, "Mixed", [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (2, 0, 0), (3, 0, 0)],
+                       [(0, 1, 2, 3), (1, 4, 5)], blends.material("Grey"))
+    return blends.save(tmp_path / "mixed.blend")
+
+
+def camera_inside(tmp_path):
+    scene = blends.empty_scene()
+    lit(scene)
+    bpy.ops.mesh.primitive_cube_add(size=2.0)
+    bpy.context.active_object.data.materials.append(blends.material("Grey"))
+    blends.camera(scene, location=(0.0, 0.0, 0.0))
+    return blends.save(tmp_path / "inside.blend")
+
+
+def corrupt_texture(tmp_path):
+    scene = blends.empty_scene()
+    lit(scene)
+    (tmp_path / "wood.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 100)
+    mat = blends.material("Wood")
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = bpy.data.images.load(str(tmp_path / "wood.png"), check_existing=False)
+    mat.node_tree.links.new(node.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    blends.plane(scene, "Table", mat=mat)
+    return blends.save(tmp_path / "table.blend")
+
+
+@pytest.mark.parametrize("build, extra, warning", [
+    (non_manifold, [], None),
+    (self_intersecting, [], None),
+    (some_degenerate, [], None),
+    (camera_inside, ["--render", "view.png", "--resolution", "16x16"], None),
+    (corrupt_texture, [], "goral: warning: image textures with no pixels (missing file?), baked with the base "
+                          "colour: wood.png (material Wood)"),
+])
+def test_odd_but_valid_scenes_bake_with_finite_light(tmp_path, build, extra, warning):
+    source = build(tmp_path)
+    before = blends.digest(source)
+    done = blends.bake(source, *extra, "-o", tmp_path / "o.blend", "--quality", "draft", "--no-cache",
+                       "--report", tmp_path / "r.json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    warned = [line for line in done.stderr.splitlines() if line.startswith("goral: warning:")]
+    assert warned == ([warning] if warning else []), warned
+    assert "Traceback" not in done.stderr and blends.digest(source) == before
+    for name, found in blends.report(tmp_path / "r.json")["objects"].items():
+        assert np.isfinite(found["mean_radiance"]).all() and min(found["mean_radiance"]) >= 0, name
