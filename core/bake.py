@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -76,12 +78,24 @@ class Here:
         pass
 
 
+# Where cgroup v2 (containers, systemd slices, batch schedulers) caps this process's CPU time.
+CGROUP_CPU_MAX = Path("/sys/fs/cgroup/cpu.max")
+
+
 def usable_cores() -> int:
-    """Cores this process may run on (its CPU affinity), not all the machine has."""
+    """Cores this process may use: its CPU affinity (taskset, a render manager), capped by
+    its cgroup's CPU quota (a container given 1.5 CPUs gets 2), not all the machine has."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
+        cores = os.cpu_count() or 1
+    try:
+        quota, period = CGROUP_CPU_MAX.read_text().split()[:2]
+        if quota != "max":
+            cores = min(cores, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError):
+        pass                                 # no cgroup v2 limit readable: affinity alone
+    return max(1, cores)
 
 
 run_here = Here()

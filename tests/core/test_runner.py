@@ -31,3 +31,17 @@ def test_a_failing_job_stops_the_stage_before_the_jobs_behind_it_start():
     with pytest.raises(ValueError, match="job 1 failed"):
         Here(threads=2)(job, [(i,) for i in range(40)])
     assert len(started) < 10
+
+
+@pytest.mark.parametrize("limit, expected", [("max 100000", None), ("150000 100000", 2), ("50000 100000", 1),
+                                             ("garbage", None)])
+def test_usable_cores_follow_affinity_and_the_cgroup_quota(tmp_path, monkeypatch, limit, expected):
+    import os
+
+    from goral.core import bake as core_bake
+
+    cpu_max = tmp_path / "cpu.max"
+    cpu_max.write_text(limit + "\n")
+    monkeypatch.setattr(core_bake, "CGROUP_CPU_MAX", cpu_max)
+    affinity = len(os.sched_getaffinity(0))
+    assert core_bake.usable_cores() == (affinity if expected is None else min(affinity, expected))

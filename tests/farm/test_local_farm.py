@@ -4,6 +4,8 @@ killed worker, and says clearly when there is no farm to run on."""
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -257,7 +259,6 @@ def no_editable(script: str) -> str:
 @pytest.fixture
 def stale_worker(tmp_path):
     """Starts, on a farm, a worker running a copy of Goral one comment apart from this one."""
-    import shutil
 
     stale = tmp_path / "stale" / "goral"
     shutil.copytree(Path(__file__).resolve().parents[2], stale,
@@ -521,37 +522,46 @@ def test_a_bake_that_loses_its_farm_finishes_here_with_the_same_bits(in_process)
     assert np.array_equal(result.corner_radiance, expected.corner_radiance)
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
-def test_a_bake_stopped_by_a_signal_leaves_no_farm_no_output_and_no_temporary_files(tmp_path, signum, code):
-    """What a render manager (SIGTERM) or Ctrl-C (SIGINT) does mid form factors, with the
-    bake's own local farm running."""
+@pytest.mark.parametrize("signum, code, stage", [
+    (signal.SIGTERM, 143, "export:"), (signal.SIGTERM, 143, "form factors:"), (signal.SIGTERM, 143, "solve:"),
+    (signal.SIGTERM, 143, "final gather:"), (signal.SIGTERM, 143, "writeback:"),
+    (signal.SIGINT, 130, "form factors:")])
+def test_a_bake_stopped_by_a_signal_leaves_no_farm_no_output_and_no_temporary_files(tmp_path, signum, code, stage):
+    """What a render manager (SIGTERM) or Ctrl-C (SIGINT) does at each stage, with the
+    bake's own local farm running: nothing written, nothing left, the cache still good."""
     import psutil
 
     source = Path(__file__).resolve().parents[2] / "sample_scenes" / "cornell_box.blend"
-    output, scratch = tmp_path / "out" / "o.blend", tmp_path / "tmp"
+    output, scratch, cache = tmp_path / "out" / "o.blend", tmp_path / "tmp", tmp_path / "cache"
     scratch.mkdir()
-    bake_process = subprocess.Popen(
-        [sys.executable, "-m", "goral", "bake", str(source), "-o", str(output), "--workers", "2", "--no-cache",
-         "--patch-size", "0.03"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(scratch)})
+    command = [sys.executable, "-m", "goral", "bake", str(source), "-o", str(output), "--workers", "2",
+               "--cache", str(cache), "--patch-size", "0.03", "--render", str(tmp_path / "out" / "v.exr"),
+               "--resolution", "64x64"]
+    bake_process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                    env={**os.environ, "TMPDIR": str(scratch)})
     try:
-        farm = []
+        farm, seen = [], []
         for line in bake_process.stderr:
-            if line.startswith("form factors:"):
+            seen.append(line)
+            if line.startswith(stage):
                 farm = psutil.Process(bake_process.pid).children(recursive=True)
                 bake_process.send_signal(signum)
                 break
         rest = bake_process.stderr.read()
-        assert bake_process.wait(timeout=60) == code, rest
+        assert bake_process.wait(timeout=60) == code, "".join(seen) + rest
     finally:
         bake_process.kill()
-    assert len(farm) == 3                                   # a scheduler and two workers were running
     assert rest.strip().splitlines()[-1].startswith("goral: error:")
     assert "Traceback" not in rest, rest
     gone = psutil.wait_procs(farm, timeout=10)[1]
     assert not gone, [p.cmdline() for p in gone]
     assert not output.exists() and not list(output.parent.glob("*"))
     assert not list(scratch.iterdir())                      # no goral-farm-* folder left behind
+    # The cache holds whole files only, and the next bake reads them without a complaint.
+    assert all(path.suffix == ".goralff" for path in cache.glob("*")), list(cache.iterdir())
+    again = subprocess.run(command[:3] + [str(source), "-o", str(output), "--workers", "0", "--cache", str(cache),
+                                          "--patch-size", "0.03"], capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "goral: warning" not in again.stderr, again.stderr
 
 
 INTRUDER = r'''
@@ -637,3 +647,38 @@ def test_a_job_that_fails_on_every_worker_is_its_own_error_not_a_lost_farm():
             with pytest.raises(FarmError, match="math domain error"):
                 run(math.sqrt, [(-1.0,)])
             assert run.lost is None
+
+
+def test_waits_on_a_farm_whose_only_worker_died_end_within_the_timeout():
+    """What hung before: fetching results a dead worker held (dense F, F streamed to the
+    cache) and jobs sharing an array (a Jacobi sweep's B). Each now ends as a lost farm
+    within a few timeouts."""
+    from goral.core.errors import FarmLost
+
+    with LocalFarm(workers=1) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir, timeout=3) as run:
+        handles = run.keep(np.ones, [(1000,), (2000,)])
+        assert [len(a) for a in run.fetch(handles)] == [1000, 2000]
+        farm.worker_processes()[0].kill()
+        farm.worker_processes()[0].wait(timeout=30)
+        for what, call in [("fetch", lambda: run.fetch(handles)),
+                           ("shared array", lambda: run(np.add, [(np.ones(1 << 16), i) for i in range(4)]))]:
+            started = time.monotonic()
+            with pytest.raises(FarmLost):
+                call()
+            assert time.monotonic() - started < 15, what
+
+
+def test_a_local_farm_that_fails_to_start_keeps_its_logs_and_names_them(tmp_path):
+    """Started with an interpreter that cannot run Goral, the scheduler exits at once; the
+    error names its log, which is still there, and the farm's other files are gone."""
+    broken = tmp_path / "python"
+    broken.write_text("#!/bin/sh\necho 'no Goral here' >&2\nexit 7\n")
+    broken.chmod(0o755)
+    farm = LocalFarm(workers=1, python=str(broken))
+    with pytest.raises(FarmError, match=r"exited at start \(code 7\).*its log: (\S+scheduler\.log)") as raised:
+        with farm:
+            pass
+    log = Path(re.search(r"its log: (\S+)", str(raised.value)).group(1))
+    assert log.read_text().strip() == "no Goral here"
+    assert sorted(p.name for p in log.parent.iterdir()) == ["scheduler.log"]
+    shutil.rmtree(log.parent)
