@@ -559,7 +559,7 @@ def test_a_bake_stopped_by_a_signal_leaves_no_farm_no_output_and_no_temporary_fi
     assert not list(scratch.iterdir())                      # no goral-farm-* folder left behind
     # The cache holds whole files only, and the next bake reads them without a complaint.
     assert all(path.suffix == ".goralff" for path in cache.glob("*")), list(cache.iterdir())
-    again = subprocess.run(command[:3] + [str(source), "-o", str(output), "--workers", "0", "--cache", str(cache),
+    again = subprocess.run(command[:4] + [str(source), "-o", str(output), "--workers", "0", "--cache", str(cache),
                                           "--patch-size", "0.03"], capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "goral: warning" not in again.stderr, again.stderr
 
