@@ -251,23 +251,26 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
 def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report: dict) -> None:
     """Write every output under a temporary name first; move them all into place at the end."""
     staged: list[tuple[Path, Path]] = []
+
+    def stage(final: Path) -> Path:
+        """A temporary name for ``final``, noted before anything is written to it (a
+        signal in between leaves nothing behind)."""
+        staged.append((_temporary(final), final))
+        return staged[-1][0]
+
     try:
         for path in options.renders:
-            temporary = _temporary(path)
+            temporary = stage(path)
             if path.suffix.lower() == ".exr":
                 images.write_exr(temporary, image, half=False)
             else:
                 images.write_png(temporary, image, **view)
-            staged.append((temporary, path))
-        temporary = _temporary(output)
+        temporary = stage(output)
         temporary.unlink()                                    # Blender backs up a file it overwrites
         bpy.context.preferences.filepaths.save_version = 0    # and would leave .blend1 copies
         bpy.ops.wm.save_as_mainfile(filepath=str(temporary), copy=True, compress=True)
-        staged.append((temporary, output))
         if options.report:
-            temporary = _temporary(options.report)
-            temporary.write_text(json.dumps(report, indent=2) + "\n")
-            staged.append((temporary, options.report))
+            stage(options.report).write_text(json.dumps(report, indent=2) + "\n")
         move_into_place(staged)
     finally:
         for temporary, _ in staged:

@@ -9,6 +9,7 @@ import contextlib
 import dataclasses
 import hashlib
 import queue
+import statistics
 import time
 import uuid
 import warnings
@@ -32,6 +33,10 @@ WATCH = 1.0  # seconds between looks at the workers while jobs run
 # and their jobs go to the others. Before any job finished, the limit is this many
 # times the timeout.
 STALL_FACTOR = 10
+# A job running this many times the median of its finished siblings (and this many
+# seconds at least) is run a second time on another worker; the first run to end wins.
+STRAGGLER_FACTOR = 10
+STRAGGLER_SECONDS = 2.0
 IN_FLIGHT = 2  # jobs handed to each worker thread at once: one running, one ready behind it
 
 
@@ -165,32 +170,41 @@ class DaskRunner:
         held = _holds_futures(jobs)
         waiting = deque(enumerate(jobs))
         results: list = [None] * len(jobs)
-        running: dict = {}
+        running: dict = {}                     # future: the index of its job
+        arguments: dict = {}                   # index: the arguments it was sent with
+        filled: set = set()                    # indices whose result is here
+        again: dict = {}                       # index: its second run, for a straggler
+        dropped: set = set()                   # the losing run of a job run twice
         ended: queue.SimpleQueue = queue.SimpleQueue()
-        finished = 0
         lonely_since = None
         submitted: dict = {}
-        longest, progressed = 0.0, time.monotonic()
+        durations: list = []
+        progressed = time.monotonic()
+
+        def send(index: int, key: str):
+            future = self.client.submit(function, *arguments[index], key=key, pure=False, retries=2,
+                                        resources=self.resource)
+            running[future] = index
+            submitted[future] = time.monotonic()
+            future.add_done_callback(ended.put)
+            return future
+
         try:
             with self._speaking(f"running {name} jobs"):
                 threads, looked = self._threads(), time.monotonic()
                 while waiting or running:
                     while waiting and (held or len(running) < IN_FLIGHT * max(1, threads)):
                         index, job = waiting.popleft()
-                        args = tuple(shared.get(i, v) for i, v in enumerate(job))
+                        arguments[index] = tuple(shared.get(i, v) for i, v in enumerate(job))
                         # A key names a result in Dask: reusing one while its future is held
                         # would hand back the old result, so every call gets keys of its own.
-                        future = self.client.submit(function, *args, key=f"{prefix}-{index}", pure=False,
-                                                    retries=2, resources=self.resource)
-                        running[future] = index
-                        submitted[future] = time.monotonic()
-                        future.add_done_callback(ended.put)
-                    done = _drain(ended, WATCH)
+                        send(index, f"{prefix}-{index}")
+                    done = [f for f in _drain(ended, WATCH) if f not in dropped]
                     now = time.monotonic()
-                    for future in done:
-                        longest = max(longest, now - submitted.pop(future, now))
+                    durations += [now - submitted.pop(future, now) for future in done]
                     if done:
                         progressed = now
+                    longest = max(durations, default=0.0)
                     limit = max(self.timeout, STALL_FACTOR * longest) if longest else STALL_FACTOR * self.timeout
                     if running and not done and now - progressed > limit:
                         self._drop_workers_running(list(running), now - progressed)
@@ -201,13 +215,27 @@ class DaskRunner:
                         if future.status != "finished":
                             raise FarmLost(f"a {name} job was lost on the farm: {self._failure(future)}")
                     values = done if keep else self._results(done)
+                    newly = 0
                     for future, value in zip(done, values):
-                        results[running.pop(future)] = value
+                        index = running.pop(future)
+                        twin = next((f for f, i in running.items() if i == index), None)
+                        if twin is not None:               # the first of two runs wins
+                            dropped.add(twin)
+                            running.pop(twin)
+                            self.client.cancel([twin])
+                        if index in filled:
+                            continue
+                        results[index] = value
+                        filled.add(index)
+                        newly += 1
                         if not keep:
                             future.release()
-                    finished += len(done)
-                    if done and on_done is not None:
-                        on_done(finished)
+                    if newly and on_done is not None:
+                        on_done(len(filled))
+                    # (Not when every job left at once: their waits in line would look late.)
+                    for index in [] if held else self._stragglers(running, submitted, durations, again,
+                                                                  threads, now):
+                        again[index] = send(index, f"{prefix}-{index}-again")
                     if not done or time.monotonic() - looked > WATCH:
                         threads, looked = self._threads(), time.monotonic()
                         lonely_since = self._check_alive(threads, lonely_since)
@@ -215,6 +243,19 @@ class DaskRunner:
         finally:
             for future in [*running, *call_only]:
                 future.release()
+
+    @staticmethod
+    def _stragglers(running: dict, submitted: dict, durations: list, again: dict, threads: int,
+                    now: float) -> list[int]:
+        """Jobs to run a second time, elsewhere: running STRAGGLER_FACTOR times longer than
+        the median of their finished siblings (and STRAGGLER_SECONDS at least), once each.
+        Elsewhere, because each job holds one of its worker's thread resources: a second
+        run can only start on a thread that is free."""
+        if threads < 2 or len(durations) < 3:
+            return []
+        late = max(STRAGGLER_SECONDS, STRAGGLER_FACTOR * statistics.median(durations))
+        return sorted({index for future, index in running.items()
+                       if index not in again and now - submitted.get(future, now) > late})
 
     def _drop_workers_running(self, futures: list, stalled: float) -> None:
         """Remove from the farm the workers running these jobs (they answer heartbeats but

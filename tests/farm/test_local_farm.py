@@ -607,8 +607,9 @@ def test_the_local_farm_refuses_a_client_without_its_credentials_and_runs_none_o
 
 
 def test_a_worker_stopped_mid_bake_is_dropped_and_the_bake_gives_the_same_bits(in_process):
-    """SIGSTOP (a frozen machine, say): its heartbeats stop, the scheduler drops it after
-    WORKER_TTL (20 s) and its jobs, and what it held, go to the other worker."""
+    """SIGSTOP (a frozen machine, say): the jobs it was running are run again on the other
+    worker once they are STRAGGLER_FACTOR times late, and the scheduler drops it after
+    WORKER_TTL (20 s) without heartbeats, with what it held."""
     expected, _ = in_process
     with LocalFarm(workers=2) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
         victim = farm.worker_processes()[1]
@@ -682,3 +683,72 @@ def test_a_local_farm_that_fails_to_start_keeps_its_logs_and_names_them(tmp_path
     assert log.read_text().strip() == "no Goral here"
     assert sorted(p.name for p in log.parent.iterdir()) == ["scheduler.log"]
     shutil.rmtree(log.parent)
+
+
+def slow_on_local_0(value):
+    """Job: 30 s on the worker named local-0, at once elsewhere (sent by value)."""
+    import time as clock
+
+    from distributed import get_worker
+
+    if get_worker().name == "local-0":
+        clock.sleep(30)
+    return value
+
+
+def test_a_job_far_slower_than_its_siblings_is_run_again_elsewhere():
+    import cloudpickle
+
+    from goral.farm.runner import STRAGGLER_SECONDS
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        with LocalFarm(workers=2) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
+            run.client.wait_for_workers(2, timeout=60)
+            started = time.monotonic()
+            assert run(slow_on_local_0, [(i,) for i in range(12)]) == list(range(12))
+            took = time.monotonic() - started
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert took < STRAGGLER_SECONDS + 8, took             # not the 30 s of the slow runs
+
+
+def test_a_worker_slowed_to_a_tenth_or_held_at_its_memory_limit_changes_no_bit(in_process):
+    """Beside a normal worker: one stopped 90 ms in every 100 (a tenth of its speed, its
+    heartbeats still on time), and one whose memory limit (200 MiB) it reaches, so Dask
+    spills and pauses it. The bake gives the bits it gives in one process."""
+    import threading
+
+    expected, _ = in_process
+    with LocalFarm(workers=1) as farm:
+        slowed = subprocess.Popen([sys.executable, "-m", "goral", "worker", "--scheduler", farm.address,
+                                   "--tls-dir", str(farm.tls_dir), "--name", "slowed"],
+                                  stderr=subprocess.DEVNULL, env={**os.environ, **{"OMP_NUM_THREADS": "1"}})
+        tight = subprocess.Popen([sys.executable, "-m", "goral", "worker", "--scheduler", farm.address,
+                                  "--tls-dir", str(farm.tls_dir), "--name", "tight", "--memory-limit", "200MiB"],
+                                 stderr=subprocess.DEVNULL)
+        stop = threading.Event()
+
+        def duty_cycle():
+            while not stop.is_set():
+                slowed.send_signal(signal.SIGSTOP)
+                time.sleep(0.09)
+                slowed.send_signal(signal.SIGCONT)
+                time.sleep(0.01)
+
+        try:
+            with farm.client() as client:
+                client.wait_for_workers(3, timeout=60)
+            cycling = threading.Thread(target=duty_cycle, daemon=True)
+            cycling.start()
+            with farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
+                result = bake(cornell_box(), SETTINGS, run=run)
+                F = result.form_factors
+        finally:
+            stop.set()
+            slowed.send_signal(signal.SIGCONT)
+            for worker in (slowed, tight):
+                worker.terminate()
+                worker.wait(timeout=30)
+    assert np.array_equal(F, expected.F)
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
