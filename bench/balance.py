@@ -10,7 +10,6 @@ should take about a third of the blocks rather than half. Needs two cores.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -19,6 +18,7 @@ from pathlib import Path
 
 from distributed import get_task_stream
 
+import record
 from goral.core.bake import BakeSettings, bake
 from goral.core.formfactors import FormFactorSettings
 from goral.core.samples import cornell_box
@@ -67,10 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         shares.append(share)
         print(f"slowed worker took {share:.1%} of {blocks} blocks", flush=True)
     print(f"median {statistics.median(shares):.1%} (an even split would be 50 %)")
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"command": "bench/balance.py " + " ".join(argv or sys.argv[1:]),
-                                        "shares": shares, "blocks": blocks}, indent=1) + "\n")
+    record.write(args.out, "balance.py", argv, shares=shares, blocks=blocks)
     return 0
 
 

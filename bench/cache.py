@@ -7,12 +7,12 @@ computed (a miss, which also writes the cache) and read back (a hit: load and ch
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
 from pathlib import Path
 
+import record
 from goral.core.bake import BakeSettings, bake
 from goral.core.cache import FormFactorCache
 from goral.core.samples import cornell_box
@@ -49,10 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         saving = statistics.median(r["miss"]["form_factors"] / r["hit"]["form_factors"] for r in runs)
         print(f"{name}: a hit reads form factors {saving:.0f}× faster than computing them (median)")
         found[name] = runs
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"command": "bench/cache.py " + " ".join(argv or sys.argv[1:]),
-                                        "cases": found}, indent=1) + "\n")
+    record.write(args.out, "cache.py", argv, cases=found)
     return 0
 
 

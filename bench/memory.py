@@ -10,11 +10,11 @@ FIXED_BYTES of core/methods.py.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tracemalloc
 from pathlib import Path
 
+import record
 from goral.core import methods
 from goral.core.bake import BakeSettings, bake, usable_cores
 from goral.core.formfactors import FormFactorSettings
@@ -51,10 +51,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{solver:13} {row['patches']:6} patches: peak {row['peak_bytes'] / 2**20:7.1f} MiB "
                   f"({row['peak_per_entry']:5.2f} B/entry), estimate {row['estimate_bytes'] / 2**20:7.1f} MiB "
                   f"({row['estimate_over_peak']:.2f}×)", flush=True)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"command": " ".join(["bench/memory.py", *(argv or sys.argv[1:])]),
-                                        "cores": usable_cores(), "rows": rows}, indent=1) + "\n")
+    record.write(args.out, "memory.py", argv, cores=usable_cores(), rows=rows)
     return 0
 
 

@@ -7,12 +7,12 @@ over plain TCP, alternating, each on a farm of its own started beforehand.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
 from pathlib import Path
 
+import record
 from goral.core.bake import BakeSettings, bake
 from goral.core.samples import cornell_box
 from goral.farm.local import LocalFarm
@@ -42,10 +42,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{kind}: {seconds[kind][-1]:.2f} s", flush=True)
     ratios = [a / b for a, b in zip(seconds["tls"], seconds["tcp"])]
     print(f"TLS / TCP: median {statistics.median(ratios):.3f} ({min(ratios):.3f}–{max(ratios):.3f})")
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"command": "bench/tls.py " + " ".join(argv or sys.argv[1:]),
-                                        "seconds": seconds, "ratios": ratios}, indent=1) + "\n")
+    record.write(args.out, "tls.py", argv, seconds=seconds, ratios=ratios)
     return 0
 
 
