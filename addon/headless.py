@@ -21,7 +21,7 @@ from .. import __version__
 from ..core import bake as core_bake
 from ..core import images, render
 from ..core.cache import FormFactorCache
-from ..core.errors import GoralError
+from ..core.errors import GoralError, SceneError
 from ..core.formfactors import FormFactorSettings
 from .export import export_scene
 from .lights import export_camera
@@ -96,6 +96,24 @@ def check_paths(options: BakeOptions) -> Path:
     return output
 
 
+def check_size(depsgraph, options: BakeOptions) -> None:
+    """Refuse, before the export, a scene whose meshes' faces alone are more patches than
+    the memory budget allows (a patch is never coarser than a face): counting them costs
+    nothing, exporting ten million of them costs gigabytes."""
+    from ..core import methods
+    from .lights import hidden_from_render
+
+    faces = sum(len(instance.object.data.polygons) for instance in depsgraph.object_instances
+                if instance.object.type == "MESH" and not hidden_from_render(instance))
+    preset = QUALITY[options.quality]
+    settings = FormFactorSettings(samples=preset["samples"], rays=options.rays or preset["rays"])
+    gather = preset["gather"] if options.gather_rays is None else options.gather_rays
+    try:
+        methods.plan(options.method, max(faces, 1), settings, options.memory_budget, gather, options.solver)
+    except SceneError as error:
+        raise SceneError(f"the scene has {faces:,} faces, each at least one patch: {error}") from None
+
+
 def open_blend(path: Path) -> None:
     """Open the scene to bake; a file Blender cannot read is a bad input, named with why."""
     try:
@@ -134,6 +152,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     if options.frame is not None:
         scene.frame_set(options.frame)
     depsgraph = bpy.context.evaluated_depsgraph_get()
+    check_size(depsgraph, options)
     exported = export_scene(scene, depsgraph)
     camera = export_camera(scene, depsgraph, options.resolution) if options.renders else None
     view = view_settings(scene)

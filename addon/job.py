@@ -24,7 +24,7 @@ from ..core.cache import FormFactorCache
 from ..core.errors import GoralError
 from .export import Export, export_scene
 from . import preferences
-from .headless import BakeOptions, bake_settings, runner
+from .headless import BakeOptions, bake_settings, check_size, runner
 from .writeback import write_back
 
 # The stages a bake reports, in order, with their share of a typical bake's time (for
@@ -70,7 +70,9 @@ def prepare(context: bpy.types.Context) -> Prepared:
     """Reads the scene to bake (main thread). Raises GoralError for a scene that cannot be baked."""
     scene = context.scene
     options = options_of(scene)                     # first: a farm that cannot be used stops here
-    exported = export_scene(scene, context.evaluated_depsgraph_get())
+    depsgraph = context.evaluated_depsgraph_get()
+    check_size(depsgraph, options)                  # before exporting what could never be baked
+    exported = export_scene(scene, depsgraph)
     settings, aa = bake_settings(options, exported.scene, scene.unit_settings.scale_length)
     receivers = None
     if scene.goral.selected_only:

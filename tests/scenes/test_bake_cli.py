@@ -233,6 +233,21 @@ def negative_lamp(tmp_path):
     return blends.save(tmp_path / "dark.blend")
 
 
+def ten_million_faces(tmp_path):
+    """A 101×101 grid arrayed 100 × 10 by modifiers, and the lamp: 10,201,001 faces evaluated (3 s,
+    1.3 GiB in Blender), a small file."""
+    scene = blends.empty_scene()
+    lit(scene)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=101, y_subdivisions=101, size=1.0)
+    grid = bpy.context.active_object
+    grid.data.materials.append(blends.material("Grey"))
+    for axis, count in ((0, 100), (1, 10)):
+        array = grid.modifiers.new(f"Array {axis}", "ARRAY")
+        array.count = count
+        array.relative_offset_displace = (1.0, 0.0, 0.0) if axis == 0 else (0.0, 1.0, 0.0)
+    return blends.save(tmp_path / "huge_grid.blend")
+
+
 @pytest.mark.parametrize("build, extra, message", [
     (unlit, [], "goral: error: nothing lights the scene: give a material emission, add a light, or set a "
                 "world colour"),
@@ -249,6 +264,8 @@ def negative_lamp(tmp_path):
     (nan_colour, [], "goral: error: material 'NaN Paint' of object 'Odd' reflects [nan, 0.5, 0.5]"),
     (negative_emission, [], "goral: error: material 'Sink' of object 'Sink' emits [-3.0, -3.0, -3.0]"),
     (negative_lamp, [], "goral: error: light 'Dark' has a power of -100 W"),
+    (ten_million_faces, ["--memory-budget", "8GiB"], "goral: error: the scene has 10,201,001 faces, each at least "
+                                                    "one patch: 10201001 patches by the sparse method need about"),
 ])
 def test_bad_scenes_fail_with_one_clear_line_and_write_nothing(tmp_path, build, extra, message):
     source = build(tmp_path)
