@@ -87,6 +87,12 @@ def check_paths(options: BakeOptions) -> Path:
         raise UsageError(f"{source} is a folder, not a .blend file: give the scene inside it")
     if not source.is_file():
         raise UsageError(f"{source} does not exist: check the path")
+    try:
+        with open(source, "rb"):
+            pass
+    except OSError as error:
+        raise UsageError(f"{source} cannot be read ({error.strerror}): give yourself read permission "
+                         "(chmod u+r), or bake a copy you can read") from None
     output = options.output or source.with_name(f"{source.stem}_baked.blend")
     for path in [output, *options.renders, *([options.report] if options.report else [])]:
         _check_writable(path)

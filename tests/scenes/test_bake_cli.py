@@ -606,3 +606,22 @@ def test_odd_but_valid_scenes_bake_with_finite_light(tmp_path, build, extra, war
     assert "Traceback" not in done.stderr and blends.digest(source) == before
     for name, found in blends.report(tmp_path / "r.json")["objects"].items():
         assert np.isfinite(found["mean_radiance"]).all() and min(found["mean_radiance"]) >= 0, name
+
+
+def test_a_blend_without_read_permission_is_exit_2_naming_it(tmp_path, furnace):
+    """As root (tests here and in CI), who reads anything, the bake runs with the
+    capabilities that let root ignore file modes dropped (setpriv), as a user would."""
+    import os
+
+    furnace.chmod(0o000)
+    try:
+        command = [sys.executable, "-m", "goral", "bake", str(furnace), "-o", str(tmp_path / "o.blend")]
+        if os.geteuid() == 0:
+            command = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search", "--", *command]
+        done = subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    finally:
+        furnace.chmod(0o644)
+    assert done.returncode == 2, done.stderr
+    assert blends.last_line(done) == (f"goral: error: {furnace} cannot be read (Permission denied): give yourself "
+                                      "read permission (chmod u+r), or bake a copy you can read")
+    assert not (tmp_path / "o.blend").exists()
