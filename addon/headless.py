@@ -193,7 +193,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
         write_back(exported.objects, result.corner_radiance, result.corner_irradiance, warnings)
     seconds["writeback"] = time.perf_counter() - clock
     _stage_done(progress, "writeback")
-    for message in dict.fromkeys(warnings):      # once each: F and the gather share one cache
+    for message in warnings:
         warn(message)
     report = _report(result, exported, seconds, scene.unit_settings.scale_length)
     _write_outputs(output, options, image, view, report)

@@ -89,7 +89,7 @@ def prepare(context: bpy.types.Context) -> Prepared:
 
 def apply(prepared: Prepared, result: core_bake.Bake) -> tuple[int, list[str]]:
     """Writes the colours back (main thread); returns how many objects got them, and warnings."""
-    warnings = list(dict.fromkeys([*prepared.exported.warnings, *result.warnings]))   # once each
+    warnings = list(prepared.exported.warnings) + list(result.warnings)
     scale = exposure_scale(bpy.context.scene)
     with own_writes():
         count = write_back(receiving(prepared), scale * result.corner_radiance, result.corner_irradiance, warnings)

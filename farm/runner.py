@@ -68,10 +68,10 @@ def _numeric_libraries() -> list[str]:
     return found
 
 
-def check_workers(client, announce=None) -> int:
+def check_workers(client) -> int:
     """The workers that run this client's Goral, checked now and whenever one joins (see
     farm/gate.py: the others never get a job); returns how many there are now. Refuses a
-    farm with none, and names the others through ``announce``."""
+    farm with none."""
     from .gate import SameGoral
 
     mine = code_fingerprint()
@@ -82,10 +82,6 @@ def check_workers(client, announce=None) -> int:
         address, fingerprint = others[0]
         raise FarmError(f"worker {address} runs Goral {fingerprint[0]} (code {fingerprint[1]}), this "
                         f"client {mine[0]} (code {mine[1]}): install the same Goral on every machine")
-    for address, fingerprint in others:
-        if announce is not None:
-            announce(f"worker {address} runs other code ({fingerprint[0]}, code {fingerprint[1]}) and gets "
-                     "no job: install the same Goral, numpy and embreex on it")
     return len(theirs) - len(others)
 
 
