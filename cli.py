@@ -312,7 +312,10 @@ def _run_scheduler(args: argparse.Namespace) -> int:
 def _worker_arguments(parser: argparse.ArgumentParser) -> None:
     from pathlib import Path
 
-    parser.add_argument("--scheduler", required=True, metavar="ADDRESS",
+    # The address also comes first, unnamed, as dask-jobqueue's job scripts write it
+    # ("PYTHON -m WORKER_COMMAND ADDRESS --name … --nthreads … --memory-limit …").
+    parser.add_argument("address", nargs="?", metavar="ADDRESS", help=argparse.SUPPRESS)
+    parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="tcp://host:port, or tls://host:port with --tls-dir")
     parser.add_argument("--nthreads", type=int, default=1, help="job threads (default: %(default)s; "
                         "one Embree scene per process scales better than threads)")
@@ -320,19 +323,55 @@ def _worker_arguments(parser: argparse.ArgumentParser) -> None:
                         help="memory this worker may use, e.g. 8GiB (default: %(default)s)")
     parser.add_argument("--tls-dir", type=Path, metavar="DIR", help="certificates from 'goral farm-certs DIR'")
     parser.add_argument("--name", help="worker name shown by the scheduler")
+    parser.add_argument("--port", type=int, default=0,
+                        help="port this worker listens on for the scheduler and its peers (default: any free one)")
+    parser.add_argument("--death-timeout", type=float, metavar="SECONDS",
+                        help="give up when no scheduler answers this long after starting (default: wait)")
+    parser.add_argument("--local-directory", type=Path, metavar="DIR", help="where Dask keeps this worker's files")
+    jobqueue = parser.add_argument_group("as dask-jobqueue writes them", "TLS files one by one, instead of --tls-dir")
+    jobqueue.add_argument("--tls-ca-file", type=Path, metavar="FILE")
+    jobqueue.add_argument("--tls-cert", type=Path, metavar="FILE")
+    jobqueue.add_argument("--tls-key", type=Path, metavar="FILE")
+    jobqueue.add_argument("--protocol", choices=("tcp", "tcp://", "tls", "tls://"), help=argparse.SUPPRESS)
 
 
 def _run_worker(args: argparse.Namespace) -> int:
     from .farm.security import InsecureAddress
     from .farm.services import run_worker
 
-    security = _farm_security("worker", args.tls_dir)
+    address = _worker_scheduler_address(args)
     try:
-        run_worker(args.scheduler, args.nthreads, args.memory_limit, security, args.name,
+        run_worker(address, args.nthreads, args.memory_limit, _worker_security(args), args.name,
+                   port=args.port, death_timeout=args.death_timeout, local_directory=args.local_directory,
                    announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True))
     except InsecureAddress as error:           # a set-up to correct (exit 2), not a farm failure
         raise GoralError(str(error)) from None
     return EXIT_OK
+
+
+def _worker_scheduler_address(args: argparse.Namespace) -> str:
+    if args.address and args.scheduler and args.address != args.scheduler:
+        raise GoralError(f"two scheduler addresses, {args.address} and --scheduler {args.scheduler}: give one")
+    address = args.scheduler or args.address
+    if not address:
+        raise GoralError("no scheduler to join: pass --scheduler tls://HOST:8786")
+    if args.protocol and not address.startswith(args.protocol.rstrip(":/") + "://"):
+        raise GoralError(f"--protocol {args.protocol} but the scheduler address is {address}: make them agree")
+    return address
+
+
+def _worker_security(args: argparse.Namespace):
+    from .farm.security import security_from_files
+
+    files = (args.tls_ca_file, args.tls_cert, args.tls_key)
+    if not any(files):
+        return _farm_security("worker", args.tls_dir)
+    if args.tls_dir is not None or not all(files):
+        raise GoralError("TLS files: pass --tls-dir DIR, or all three of --tls-ca-file, --tls-cert and --tls-key")
+    try:
+        return security_from_files("worker", *files)
+    except FarmError as error:
+        raise GoralError(str(error)) from None
 
 
 def _certs_arguments(parser: argparse.ArgumentParser) -> None:

@@ -10,11 +10,20 @@ COMMAND = "goral"
 _handle = None
 
 
+# dask-jobqueue writes a worker's command as "PYTHON -m WORKER_COMMAND …"; with PYTHON set
+# to "blender -b --command goral" and WORKER_COMMAND to "goral worker" (docs/farm.md),
+# Blender hands this command "-m goral worker …", which means just what "worker …" does.
+AS_A_MODULE = ["-m", "goral"]
+
+
 def execute(argv: list[str]) -> int:
     """What Blender calls with the arguments after ``--command goral``."""
     from .. import cli
 
-    return cli.main(list(argv))
+    argv = list(argv)
+    if argv[:2] == AS_A_MODULE:
+        argv = argv[2:]
+    return cli.main(argv)
 
 
 def register() -> None:

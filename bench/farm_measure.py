@@ -34,8 +34,9 @@ class Recorder:
     """A runner that times every call it passes on to ``runner``.
 
     ``calls`` gets one dict per call: the job function, how many jobs, wall seconds,
-    the wall-clock window (``time.time()``, the clock of Dask's task stream) and the
-    CPU seconds of every metered process during the call.
+    the wall-clock window (``time.time()``, the clock of Dask's task stream) and what
+    the meter measured of every process during the call, under the meter's ``kind``
+    ("cpu" seconds for a CpuMeter).
     """
 
     def __init__(self, runner, meter: CpuMeter | None = None):
@@ -77,9 +78,9 @@ class Recorder:
         start, clock = time.time(), time.perf_counter()
         result = work()
         seconds = time.perf_counter() - clock
-        cpu = self.meter.stop() if self.meter is not None else {}
+        measured = self.meter.stop() if self.meter is not None else {}
         entry = {"call": call, "function": name, "jobs": jobs, "seconds": seconds,
-                 "window": (start, start + seconds), "cpu": cpu}
+                 "window": (start, start + seconds), getattr(self.meter, "kind", "cpu"): measured}
         if self.per_job and len(self._stamps) == jobs and jobs:
             ends = [clock, *self._stamps]
             entry["job_seconds"] = [b - a for a, b in zip(ends, ends[1:])]
@@ -114,7 +115,7 @@ def lanes(records: list[dict], window: tuple[float, float], function: str, lane_
     per_lane: dict = defaultdict(list)
     transfer = 0.0
     for record in records:
-        if f"-{function}-" not in str(record["key"]):
+        if not str(record["key"]).startswith(f"goral.{function}-"):
             continue
         for step in record["startstops"]:
             if step["action"] == "compute" and t0 <= step["start"] <= t1:

@@ -178,8 +178,16 @@ def check_farm_certificate(folder: Path, role: str) -> tuple[Path, Path, Path]:
     for path in paths:
         if not path.is_file():
             raise FarmError(f"no {path.name} in {folder}: {fix}")
+    return check_certificate_files(*paths, role=role, fix=fix)
 
-    ca_path, cert_path, key_path = paths
+
+def check_certificate_files(ca_path: Path, cert_path: Path, key_path: Path, role: str,
+                            fix: str = "run python -m goral farm-certs DIR") -> tuple[Path, Path, Path]:
+    """`check_farm_certificate` for files named one by one (as dask-jobqueue passes them)."""
+    paths = ca_path, cert_path, key_path = tuple(Path(path) for path in (ca_path, cert_path, key_path))
+    for path in paths:
+        if not path.is_file():
+            raise FarmError(f"no certificate file {path}: {fix}")
     ca = _load(ca_path, x509.load_pem_x509_certificate, fix)
     cert = _load(cert_path, x509.load_pem_x509_certificate, fix)
     key = _load(key_path, lambda data: serialization.load_pem_private_key(data, None), fix)
@@ -189,7 +197,7 @@ def check_farm_certificate(folder: Path, role: str) -> tuple[Path, Path, Path]:
         if c.not_valid_after_utc < now:
             raise FarmError(
                 f"{path} expired on {c.not_valid_after_utc:%Y-%m-%d}: run python -m goral "
-                f"farm-certs --overwrite {folder} and copy the files to every machine"
+                f"farm-certs --overwrite {ca_path.parent} and copy the files to every machine"
             )
     try:
         cert.verify_directly_issued_by(ca)

@@ -156,7 +156,9 @@ class DaskRunner:
         """
         name = getattr(function, "__name__", "job")
         self._calls += 1
-        prefix = f"goral-{self.bake_id}-{self._calls}-{name}"
+        # Dask names a task's group by the key's leading words: "goral.compute_block"
+        # is what its dashboard shows for every form-factor job (docs/farm.md).
+        prefix = f"goral.{name}-{self._calls}-{self.bake_id}"
         shared, call_only = {}, []
         with self._speaking("sending shared inputs"):
             for i in self._shared_positions(jobs):
@@ -363,8 +365,9 @@ class DaskRunner:
         """
         self._sent += 1
         with warnings.catch_warnings():  # the warning advises scatter, which is the problem
-            warnings.filterwarnings("ignore", message="Large object", category=UserWarning)
-            future = self.client.submit(_hold, value, key=f"goral-{self.bake_id}-shared-{self._sent}", pure=False,
+            for advice in ("Large object", "Sending large graph"):  # older Dask, newer Dask
+                warnings.filterwarnings("ignore", message=advice, category=UserWarning)
+            future = self.client.submit(_hold, value, key=f"goral.shared-{self._sent}-{self.bake_id}", pure=False,
                                         resources=self.resource)
         # Dask places a job only on workers that hold its inputs: with the value on one
         # worker, every other would wait to steal work. A worker that joins later gets

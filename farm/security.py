@@ -14,7 +14,7 @@ from pathlib import Path
 from distributed.security import Security
 
 from ..core.errors import FarmError
-from .certs import ROLES, check_farm_certificate
+from .certs import ROLES, check_certificate_files, check_farm_certificate
 
 
 class InsecureAddress(FarmError):
@@ -43,12 +43,30 @@ def security_for(role: str, tls_dir: Path | None) -> Security | None:
         raise ValueError(f"unknown farm role {role!r}; valid roles: {', '.join(ROLES)}")
     if tls_dir is None:
         return None
-    ca, cert, key = check_farm_certificate(Path(tls_dir), role)
-    return Security(
-        tls_ca_file=str(ca),
-        **{f"tls_{role}_cert": str(cert), f"tls_{role}_key": str(key)},
-        require_encryption=True,
-    )
+    return _security({role: check_farm_certificate(Path(tls_dir), role)})
+
+
+def security_from_files(role: str, ca_file: Path, cert: Path, key: Path) -> Security:
+    """`security_for` from three files named one by one, as dask-jobqueue's job scripts
+    pass them to a worker (``--tls-ca-file``, ``--tls-cert``, ``--tls-key``)."""
+    if role not in ROLES:
+        raise ValueError(f"unknown farm role {role!r}; valid roles: {', '.join(ROLES)}")
+    return _security({role: check_certificate_files(ca_file, cert, key, role)})
+
+
+def head_node_security(tls_dir: Path) -> Security:
+    """What a process that starts the farm's scheduler and submits its workers holds, as a
+    dask-jobqueue cluster does: the scheduler's certificate to listen with, the client's
+    to talk to it, and the workers' to put in their job scripts."""
+    return _security({role: check_farm_certificate(Path(tls_dir), role) for role in ROLES})
+
+
+def _security(files: dict[str, tuple[Path, Path, Path]]) -> Security:
+    """Dask `Security` from each role's checked (ca.pem, cert, key); one CA signs them all."""
+    certificates = {}
+    for role, (ca, cert, key) in files.items():
+        certificates[f"tls_{role}_cert"], certificates[f"tls_{role}_key"] = str(cert), str(key)
+    return Security(tls_ca_file=str(ca), **certificates, require_encryption=True)
 
 
 def is_loopback(host: str) -> bool:

@@ -24,6 +24,14 @@ M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (mallo
 # both on over three probes, bench/farm_probes.py).
 WORKER_TTL = "20s"
 QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
+# The Dask settings of a scheduler that serves Goral, whoever starts it (`goral
+# scheduler`, or a dask-jobqueue cluster on a head node: docs/farm.md). A bake copies
+# its scene to every worker (DaskRunner._share), so that any of them can take the next
+# job; the memory manager's ReduceReplicas would drop the copies. A worker whose
+# heartbeats stop (stopped, or its machine gone) is dropped after WORKER_TTL rather
+# than Dask's five minutes, and its jobs go to the others.
+SCHEDULER_CONFIG = {"distributed.scheduler.active-memory-manager.policies": [],
+                    "distributed.scheduler.worker-ttl": WORKER_TTL, **QUIET}
 
 
 def run_scheduler(host: str = "127.0.0.1", port: int = 8786, security=None, dashboard: bool = False,
@@ -37,12 +45,7 @@ async def _scheduler(host, port, security, dashboard, address_file, announce):
     from distributed import Scheduler
 
     protocol = "tls" if security is not None else "tcp"
-    # A bake copies its scene to every worker (DaskRunner._share), so that any of them
-    # can take the next job; the memory manager's ReduceReplicas would drop the copies.
-    # A worker whose heartbeats stop (stopped, or its machine gone) is dropped after
-    # WORKER_TTL rather than Dask's five minutes, and its jobs go to the others.
-    dask.config.set({"distributed.scheduler.active-memory-manager.policies": [],
-                     "distributed.scheduler.worker-ttl": WORKER_TTL, **QUIET})
+    dask.config.set(SCHEDULER_CONFIG)
     # Dask serves HTTP diagnostics even without the dashboard, outside TLS: keep it on loopback.
     scheduler = Scheduler(host=f"{protocol}://{host}", port=port, security=security,
                           dashboard=dashboard, dashboard_address="127.0.0.1:8787" if dashboard else "127.0.0.1:0")
@@ -73,17 +76,24 @@ def keep_freed_memory() -> None:
 
 
 def run_worker(scheduler_address: str, nthreads: int = 1, memory_limit: str | int = "4GiB",
-               security=None, name: str | None = None, announce=print) -> None:
-    """Run one worker in this very process until the scheduler goes away or it is stopped."""
+               security=None, name: str | None = None, port: int = 0, death_timeout: float | None = None,
+               local_directory: Path | None = None, announce=print) -> None:
+    """Run one worker in this very process until the scheduler goes away or it is stopped.
+
+    ``port`` 0 listens on any free port; a firewall between machines wants a fixed one.
+    """
     os.environ.update(ONE_THREAD)
     keep_freed_memory()
-    asyncio.run(_worker(scheduler_address, nthreads, memory_limit, security, name, announce))
+    options = {"port": port, "death_timeout": death_timeout,
+               "local_directory": None if local_directory is None else str(local_directory)}
+    asyncio.run(_worker(scheduler_address, nthreads, memory_limit, security, name, options, announce))
 
 
-async def _worker(scheduler_address, nthreads, memory_limit, security, name, announce):
+async def _worker(scheduler_address, nthreads, memory_limit, security, name, options, announce):
     import dask
     from distributed import Worker
 
+    from ..core.errors import FarmError
     from .gate import resource_name
     from .runner import code_fingerprint
     from .security import InsecureAddress
@@ -100,7 +110,12 @@ async def _worker(scheduler_address, nthreads, memory_limit, security, name, ann
     resources = {resource_name(code_fingerprint()): nthreads}
     worker = Worker(scheduler_address, nthreads=nthreads, memory_limit=memory_limit, security=security,
                     name=name, host="127.0.0.1" if loopback else None, dashboard_address="127.0.0.1:0",
-                    resources=resources)
+                    resources=resources, **options)
+    try:
+        await worker
+    except TimeoutError:
+        raise FarmError(f"no scheduler answered at {scheduler_address} within {options['death_timeout']:g} s "
+                        "(--death-timeout): check the address, and that the scheduler runs") from None
     async with worker:
         announce(f"worker {worker.address} joined {scheduler_address}")
         await _until_stopped(worker)

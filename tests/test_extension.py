@@ -10,6 +10,7 @@ then checked where Blender installs them.
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -188,60 +189,74 @@ def test_a_second_extension_bundling_another_dask_leaves_goral_working(extension
     assert "another extension installed dask 2099.1.0" in found["refused"]
 
 
-BLENDER_WORKER = r'''
+BLENDER_COMMAND = r"""
 import sys
 sys.meta_path = [f for f in sys.meta_path if "editable" not in getattr(f, "__module__", "")]
 import bpy
-zip_path, address, tls_dir = sys.argv[-3:]
+zip_path, *command = sys.argv[sys.argv.index("--goral") + 1:]
 installed = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
 assert sorted(installed) == ["FINISHED"], installed
 import goral
 assert "user_default" in goral.__file__, goral.__file__          # the installed extension's files
-# What `blender -b --command goral worker …` calls: the handler the extension registered.
-sys.exit(sys.modules["goral.addon.commands"].execute(["worker", "--scheduler", address, "--tls-dir", tls_dir,
-                                                      "--name", "blender"]))
-'''
+# What `blender -b --command goral …` calls: the handler the extension registered.
+sys.exit(sys.modules["goral.addon.commands"].execute(command))
+"""
 
 
-def test_blender_s_goral_worker_command_serves_a_bake_with_the_same_bits(extension_zip, tmp_path):
-    """A render node with only Blender: the installed extension's `goral worker` (its
-    registered command handler, called as Blender calls it) serves a `python -m goral
-    bake`, which gives the bits the same bake gets from `python -m goral worker`."""
+def test_blender_s_goral_scheduler_and_worker_commands_serve_a_bake_with_the_same_bits(extension_zip, tmp_path):
+    """A farm of render nodes with only Blender: the installed extension's `goral
+    scheduler` and `goral worker` (its registered command handler, called as Blender
+    calls it) serve a `python -m goral bake`, which gives the bits the same bake gets
+    from `python -m goral scheduler` and `python -m goral worker`."""
     import os
     import shutil
 
+    from distributed import Client
+
+    from goral.farm.certs import write_farm_certificates
     from goral.farm.local import LocalFarm
+    from goral.farm.security import security_for
 
     scene = tmp_path / "cornell_box.blend"
     shutil.copy(ROOT / "sample_scenes" / "cornell_box.blend", scene)
-    user = tmp_path / "user"
-    user.mkdir()
-    env = {**os.environ, "BLENDER_USER_RESOURCES": str(user)}
 
-    def bake_on(farm, name: str) -> dict:
+    def bake_on(address: str, tls_dir: Path, name: str) -> dict:
         report = tmp_path / f"{name}.json"
         done = subprocess.run([sys.executable, "-m", "goral", "bake", str(scene), "-o", str(tmp_path / f"{name}.blend"),
-                               "--scheduler", farm.address, "--tls-dir", str(farm.tls_dir), "--quality", "draft",
+                               "--scheduler", address, "--tls-dir", str(tls_dir), "--quality", "draft",
                                "--no-cache", "--report", str(report)], capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr
         return json.loads(report.read_text())
 
+    def blender(*command) -> subprocess.Popen:
+        user = tmp_path / f"user-{command[0]}"             # each node its own Blender user folder
+        user.mkdir()
+        return subprocess.Popen([sys.executable, "-P", "-c", BLENDER_COMMAND, "--goral", str(extension_zip),
+                                 *map(str, command)], env={**os.environ, "BLENDER_USER_RESOURCES": str(user)},
+                                cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
     with LocalFarm(workers=1) as farm:
-        by_python = bake_on(farm, "python")
-        python_worker, = farm.worker_processes()
-        python_worker.terminate()
-        python_worker.wait(timeout=30)
-        blender = subprocess.Popen([sys.executable, "-P", "-c", BLENDER_WORKER, str(extension_zip), farm.address,
-                                    str(farm.tls_dir)], env=env, cwd=tmp_path, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.PIPE, text=True)
-        try:
-            with farm.client() as client:
-                client.wait_for_workers(1, timeout=180)
-                names = {w["name"] for w in client.scheduler_info()["workers"].values()}
-            assert names == {"blender"}, names
-            by_blender = bake_on(farm, "blender")
-        finally:
-            blender.terminate()
-            blender.wait(timeout=30)
+        by_python = bake_on(farm.address, farm.tls_dir, "python")
+
+    certs = tmp_path / "certs"
+    write_farm_certificates(certs, hosts=["127.0.0.1"])
+    address_file = tmp_path / "scheduler-address"
+    nodes = [blender("scheduler", "--port", "0", "--tls-dir", certs, "--address-file", address_file)]
+    try:
+        deadline = time.monotonic() + 180
+        while not address_file.exists():
+            assert nodes[0].poll() is None and time.monotonic() < deadline, nodes[0].stderr.read()
+            time.sleep(0.2)
+        address = address_file.read_text()
+        nodes.append(blender("worker", "--scheduler", address, "--tls-dir", certs, "--name", "blender"))
+        with Client(address, security=security_for("client", certs), timeout=60) as client:
+            client.wait_for_workers(1, timeout=180)
+            names = {w["name"] for w in client.scheduler_info()["workers"].values()}
+        assert names == {"blender"}, names
+        by_blender = bake_on(address, certs, "blender")
+    finally:
+        for node in reversed(nodes):
+            node.terminate()
+            node.wait(timeout=30)
     assert by_blender["objects"] == by_python["objects"]              # every object's light, to the bit
     assert by_blender["rays"] == by_python["rays"] and by_blender["patches"] == by_python["patches"]

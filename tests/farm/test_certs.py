@@ -341,6 +341,19 @@ def test_a_worker_of_a_farm_beyond_this_machine_needs_tls():
     assert last.startswith("goral: error: refusing to join tcp://192.0.2.1:8786 without TLS") and "--tls-dir" in last
 
 
+def test_tls_files_named_one_by_one_as_dask_jobqueue_does_are_checked_like_a_folder(farm_dir, other_dir, capsys):
+    """A worker's job script from dask-jobqueue names ca, certificate and key one by one;
+    files that do not belong together are refused naming one, exit 2, before connecting."""
+    from goral.cli import main
+
+    code = main(["worker", "tls://192.0.2.1:8786", "--tls-ca-file", str(other_dir / "ca.pem"),
+                 "--tls-cert", str(farm_dir / "worker.pem"), "--tls-key", str(farm_dir / "worker-key.pem")])
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2 and "\n" not in last
+    assert last == (f"goral: error: {farm_dir / 'worker.pem'} is not signed by {other_dir / 'ca.pem'}: the files "
+                    "come from different runs of farm-certs; copy ca.pem and worker files written together")
+
+
 # --- the files -----------------------------------------------------------------------
 
 

@@ -156,6 +156,17 @@ def test_bake_exits_3_when_the_farm_is_unreachable(tmp_path):
     assert not (tmp_path / "o.blend").exists()
 
 
+def test_a_worker_whose_scheduler_never_answers_gives_up_after_its_death_timeout():
+    """A batch job's worker (dask-jobqueue passes --death-timeout 60) does not hold its
+    slot forever when the head node is gone: exit 3, one line naming the address."""
+    done = subprocess.run([sys.executable, "-m", "goral", "worker", "tcp://127.0.0.1:9", "--death-timeout", "1"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 3, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == (
+        "goral: error: no scheduler answered at tcp://127.0.0.1:9 within 1 s (--death-timeout): check the "
+        "address, and that the scheduler runs")
+
+
 def test_two_bakes_at_once_on_one_farm_match_bakes_alone(in_process):
     from concurrent.futures import ThreadPoolExecutor
 
@@ -310,7 +321,7 @@ def test_a_worker_of_other_code_beside_good_ones_gets_no_job(in_process, stale_w
             result = bake(cornell_box(), SETTINGS, run=run)
             F = result.form_factors
             ran = {name: sum(1 for entry in run.client.run(lambda dask_worker: [
-                       k for k in dask_worker.state.tasks if str(k).startswith("goral-")])[address])
+                       k for k in dask_worker.state.tasks if str(k).startswith("goral.")])[address])
                    for address, info in run.client.scheduler_info()["workers"].items()
                    for name in [info["name"]]}
     assert np.array_equal(F, expected.F)
@@ -397,8 +408,8 @@ def test_a_jacobi_bake_leaves_only_f_and_its_scene_on_the_farm():
                 break
             time.sleep(0.1)
         sent = [key for key in run.client.run_on_scheduler(lambda dask_scheduler: list(dask_scheduler.tasks))
-                if "-shared-" in key]
-    assert len(others) == 1 and "-shared-" in others[0], others
+                if key.startswith("goral.shared-")]
+    assert len(others) == 1 and others[0].startswith("goral.shared-"), others
     assert len(sent) == 1  # the scene was sent once, for the bake and the render
 
 
