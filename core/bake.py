@@ -429,6 +429,7 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
                                                                                  settings.form_factors)],
                                  len(patches))
     seconds["form_factors"] = time.perf_counter() - clock
+    solvers.check_steady_state(patches.rho, escape)
 
     clock = time.perf_counter()
     before = geometry.tracer.all_rays

@@ -110,6 +110,7 @@ def compute_block(geometry: PatchGeometry, start: int, stop: int,
     rng = job_rng(settings.seed, start, stop)
     before = geometry.tracer.rays_cast
     matrix, escape = method(geometry, np.arange(start, stop), settings, rng)
+    matrix = within_the_hemisphere(matrix, escape, settings)
     return FormFactorBlock(start, stop, matrix.astype(np.float32), escape.astype(np.float32),
                            geometry.tracer.rays_cast - before)
 
@@ -228,6 +229,27 @@ def _analytic(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorSet
     matrix[np.arange(r), rows] = 0.0  # a flat patch does not see itself
     escape = _sky_fraction(geometry, rows, settings, rng)
     return matrix, escape
+
+
+def within_the_hemisphere(matrix: np.ndarray, escape: np.ndarray, settings: FormFactorSettings) -> np.ndarray:
+    """Rows of F scaled back to the hemisphere they share (a no-op for the hemisphere
+    method, whose rows are 1 − escape by construction).
+
+    Where surfaces overlap (a face duplicated in place, one piercing another), several
+    cover the same directions, and each is seen from a point through one ray: their
+    integrals add up to more than the 1 − escape of the hemisphere not open to the sky
+    (nearly 2 for a face doubled in a closed room), and the patch would gather light
+    twice. A row over 1 − escape by more than the sky rays' own noise is scaled to it, and
+    any over 1 to 1, so that no patch gathers more than reaches it.
+    """
+    rays = max(1, int(round(np.sqrt(settings.sky_rays)))) ** 2
+    visible = 1.0 - escape
+    total = matrix.sum(axis=1)
+    noise = 3.0 * np.sqrt(escape * visible / rays) + 1.0 / rays
+    target = np.where(total > visible + noise, visible, 1.0)
+    over = total > target
+    matrix[over] *= (target[over] / total[over])[:, None]
+    return matrix
 
 
 def _stratified_pairs(shape, rng) -> np.ndarray:

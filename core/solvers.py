@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Callable
 
@@ -70,6 +71,24 @@ ESCAPE_HINT = ("the light has no steady state where surfaces reflect all of it a
                "brightest reflectances below 1 (Base Color 0.95, say), or let light out of the scene")
 
 
+# In a band where every patch keeps at least this share of the light it gathers (its row
+# sum of ρF, ρ·(1 − escape)), light has no steady state within reach: ρF's spectral radius
+# is no less than its smallest row sum (Perron–Frobenius), so LU finds I − ρF singular and
+# the iterative solvers run to their limit short of the tolerance. Refused before any of it.
+KEPT_LIMIT = 1.0 - 1e-6
+BANDS = ("red", "green", "blue")
+
+
+def check_steady_state(rho: np.ndarray, escape: np.ndarray) -> None:
+    """Refuse, before the solve, a scene whose light cannot settle in some band (see KEPT_LIMIT)."""
+    kept = np.asarray(rho, np.float64) * (1.0 - np.asarray(escape, np.float64))[:, None]
+    if not len(kept):
+        return
+    for band in np.flatnonzero(kept.min(axis=0) >= KEPT_LIMIT):
+        raise SceneError(f"every surface reflects all the {BANDS[band]} light it gathers, and none of it escapes "
+                         f"the scene: {ESCAPE_HINT}")
+
+
 def checked(solution: Solution, tolerance: float) -> Solution:
     """The solution, if it solves the system; a SceneError saying how it failed if not."""
     B = solution.radiosity
@@ -94,7 +113,7 @@ def lu_band(F: np.ndarray, rho: np.ndarray, emitted: np.ndarray) -> np.ndarray:
 def lu_solve_system(system: np.ndarray, emitted: np.ndarray) -> np.ndarray:
     """Solve system·B = E by LU (LAPACK getrf/getrs), overwriting the C-ordered float64
     ``system``; refuses a system too close to singular for its answer to mean anything."""
-    from scipy.linalg import lapack, lu_factor, lu_solve
+    from scipy.linalg import LinAlgWarning, lapack, lu_factor, lu_solve
 
     n = len(system)
     # The transpose's 1-norm (largest row sum of |system|), a few rows at a time.
@@ -102,7 +121,9 @@ def lu_solve_system(system: np.ndarray, emitted: np.ndarray) -> np.ndarray:
                 for lo in range(0, n, RESIDUAL_ROWS)), default=0.0)
     # LAPACK works in column order: the transpose of a C-ordered array is one, so it is
     # factorised in place (no second n² copy) and solved transposed.
-    factors = lu_factor(system.T, overwrite_a=True, check_finite=False)
+    with warnings.catch_warnings():              # a singular system is refused below, by its rcond
+        warnings.simplefilter("ignore", LinAlgWarning)
+        factors = lu_factor(system.T, overwrite_a=True, check_finite=False)
     rcond = float(lapack.dgecon(factors[0], norm, norm="1")[0]) if n else 1.0
     if not rcond >= MIN_RCOND:
         raise SceneError(f"the radiosity system is singular or nearly so (reciprocal condition number "

@@ -125,7 +125,8 @@ def _dashboard_address(scheduler) -> str:
     import importlib.util
 
     if importlib.util.find_spec("bokeh") is None:
-        return "no dashboard: it needs the bokeh package (.venv/bin/python -m pip install bokeh)"
+        return ("no dashboard: it needs the bokeh package, which a clone's .venv has and the Blender "
+                "extension does not bundle; run this scheduler from the .venv to see it")
     server = scheduler.http_server
     return f"dashboard at http://127.0.0.1:{server.port}/status" if server else "no dashboard: it did not start"
 

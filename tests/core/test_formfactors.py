@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from goral.core import formfactors
-from goral.core.bake import compute_form_factors
+from goral.core.bake import BakeSettings, bake, compute_form_factors
 from goral.core.formfactors import FormFactorSettings, point_to_polygons
 from goral.core.geometry import PatchGeometry
 from goral.core.patches import subdivide
@@ -113,6 +113,24 @@ def test_closure_of_a_closed_box():
     assert np.allclose(matrix.sum(axis=1), 1.0, atol=5e-3)
     assert np.all(escape == 0)
     assert np.all(np.diag(matrix) == 0)
+    # and so do the quadrature's own, before any row is held to the hemisphere
+    patches = subdivide(check(furnace_box()), 0.25)
+    rows = np.arange(len(patches))
+    raw, _ = formfactors.METHODS["analytic"](PatchGeometry(patches), rows, FormFactorSettings(),
+                                             formfactors.job_rng(0, 0, len(rows)))
+    assert np.allclose(raw.sum(axis=1), 1.0, atol=5e-3)
+
+
+def test_a_face_doubled_in_place_is_seen_once():
+    """A face duplicated where it is (a mesh joined twice, a copy left in place) covers
+    the same directions twice; the other patches gather its light once, so a furnace with
+    a doubled wall keeps the closed form B = π·L_e / (1 − ρ)."""
+    box = furnace_box(rho=0.8)
+    polygons = [box.vertices[box.corner_vertices[a:b]] for a, b in zip(box.face_starts[:-1], box.face_starts[1:])]
+    doubled = Scene.from_polygons(polygons + polygons[:1], rho=0.8, emission=1.0, two_sided=False)
+    result = bake(doubled, BakeSettings(patch_size=0.25, method="dense", gather_rays=0))
+    assert result.form_factors.sum(axis=1).max() <= 1.0 + 1e-6       # 1.4 before, for the walls facing it
+    np.testing.assert_allclose(result.solution.radiosity, np.pi / (1 - 0.8), rtol=0.01)
 
 
 def test_open_patches_see_the_sky():

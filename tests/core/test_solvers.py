@@ -133,13 +133,29 @@ def test_a_direct_solve_previews_the_first_bounce_before_it_starts():
 
 @pytest.mark.parametrize("method", METHODS)
 def test_a_closed_furnace_that_reflects_everything_has_no_solution_and_says_so(method):
-    """ρ = 1 with nothing escaping: I − ρF is singular and light never settles. LU finds
-    the system singular; the iterative solvers stop at their limit short of the
-    tolerance. Each says so, with what to change, instead of handing back colours."""
+    """ρ = 1 with nothing escaping: I − ρF is singular and light never settles. Every
+    solver's bake says so before solving (each row of ρF keeps all it gathers), with
+    what to change, instead of handing back colours or sweeping to its limit."""
     with pytest.raises(SceneError, match="reflect all of it and none escapes") as raised:
         bake(furnace_box(rho=1.0, emission=1.0), BakeSettings(patch_size=0.5, solver=method, tolerance=1e-6))
+    assert str(raised.value).startswith("every surface reflects all the red light it gathers")
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_the_solvers_themselves_refuse_a_system_without_a_steady_state(method):
+    """Without the bake's check: LU finds I − ρF singular, the iterative solvers stop at
+    their limit short of the tolerance, and each says so with what to change."""
+    F = np.full((4, 4), 0.25)                       # four patches that see only each other
+    with pytest.raises(SceneError, match="reflect all of it and none escapes") as raised:
+        solvers.solve(method, F, np.ones((4, 3)), np.ones((4, 3)), np.ones(4), 1e-6, max_iterations=200)
     expected = "singular" if method == "lu" else "did not converge: residual"
     assert expected in str(raised.value)
+
+
+def test_a_closed_furnace_just_below_full_reflection_solves_to_its_closed_form():
+    rho = 1.0 - 1e-4                                # kept share 1 − 1e-4: not refused
+    result = bake(furnace_box(rho=rho, emission=1.0), BakeSettings(patch_size=0.5, solver="lu"))
+    np.testing.assert_allclose(result.solution.radiosity, np.pi / (1.0 - rho), rtol=1e-3)
 
 
 def test_checked_refuses_non_finite_negative_and_unconverged_solutions():
