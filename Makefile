@@ -59,10 +59,11 @@ $(LTS_STAMP): requirements-lts.lock pyproject.toml | $(LTS_MARK)
 
 # -P keeps the repo root off sys.path: tests see goral as installed, never a
 # top-level `core` that happens to be importable from the checkout. The whole suite on
-# Blender 5.3, then the extension's tests on Blender 4.5 LTS.
+# Blender 5.3, then the extension's tests on Blender 4.5 LTS, whose soak session is 12
+# bakes rather than 50 (memory growth is measured on 5.3; 50 bakes there take 75 s).
 test: venv venv-lts
 	$(PY) -P -m pytest -q
-	$(LTS_PY) -P -m pytest -q tests/addon tests/test_extension.py
+	GORAL_SOAK_BAKES=12 $(LTS_PY) -P -m pytest -q tests/addon tests/test_extension.py
 
 demo: venv
 	$(PY) -m goral bake sample_scenes/cornell_box.blend -o out/cornell_box_baked.blend \

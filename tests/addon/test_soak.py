@@ -6,6 +6,7 @@ process's memory, threads, open files and child processes come back to where the
 were after the first bakes (that warmed the caches, imports and thread pools).
 """
 
+import os
 import shutil
 import time
 from pathlib import Path
@@ -19,7 +20,9 @@ import pytest
 from goral.addon import job, operators, preferences
 
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_scenes"
-BAKES = 50
+# 50 in `make test` on Blender 5.3; its run on 4.5 LTS makes the session shorter (see the
+# Makefile): the same bits and nothing left behind on that Blender need no fifty bakes.
+BAKES = int(os.environ.get("GORAL_SOAK_BAKES", "50"))
 RSS_GROWTH = 64 << 20          # bytes the resident set may grow over the session
 
 
