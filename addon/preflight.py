@@ -14,13 +14,20 @@ from ..core import methods
 from ..core.errors import SceneError
 from ..core.formfactors import FormFactorSettings
 from .headless import QUALITY
+from .lights import hidden_from_render
 
 GEOMETRY = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
-# Rays a second the ray stages cast per core (bench/methods.py --scenes, 2026-12-17: 5.4 M
-# rays/s for form-factor rows and 6.1 M for the gather's, on 2 cores), and what a bake
-# costs besides its rays (export, solve, write-back), for the estimate before a bake.
-RAYS_PER_CORE_SECOND = 2.7e6
-FIXED_SECONDS = 1.0
+# The estimate of a bake's time before it starts. Measured on the six sample scenes at
+# Medium, in one process on 2 cores (python -m goral bake --workers 0 --report, 2026-12-18):
+# - a pass casts 1.3–2.5 times its patches' form-factor and gather rays (shadow rays for
+#   direct light and the gather's nodes come on top), 1.5 for most scenes;
+# - everything but the export took 0.26–0.38 µs a ray cast on the 2 cores, the solve
+#   included: about 1.7 M rays per core-second;
+# - what is left (export, write-back) is a fraction of a second but for node set-ups
+#   that Cycles evaluates into light maps (8 s for node_room), which this leaves out.
+RAYS_PER_PASS = 1.5
+RAYS_PER_CORE_SECOND = 1.7e6
+FIXED_SECONDS = 0.5
 
 
 @dataclass(frozen=True)
@@ -51,11 +58,11 @@ def check(context) -> Preflight:
     key = (scene.name, scene.goral.quality, round(scene.goral.patch_size, 6), scene.frame_current)
     if key not in _kept:
         _kept.clear()
-        _kept[key] = _look(scene)
+        _kept[key] = _look(scene, context.evaluated_depsgraph_get())
     return _kept[key]
 
 
-def _look(scene) -> Preflight:
+def _look(scene, depsgraph) -> Preflight:
     problems = []
     objects = [o for o in scene.objects if o.type in GEOMETRY]
     rendered = [o for o in objects if not o.hide_render]
@@ -78,7 +85,7 @@ def _look(scene) -> Preflight:
     if not _lit(scene, rendered):
         problems.append(("ERROR", "nothing lights the scene: add a light, an emissive material or a "
                                   "world colour"))
-    patches = _patches(scene, rendered)
+    patches = _patches(scene, depsgraph)
     preset = QUALITY[scene.goral.quality.lower()]
     settings = FormFactorSettings(samples=preset["samples"], rays=preset["rays"])
     try:
@@ -89,40 +96,89 @@ def _look(scene) -> Preflight:
         problems.append(("ERROR", f"{error} (raise Patch Size or lower the Quality)"))
     from ..core.bake import usable_cores
 
-    rays = patches * (preset["rays"] + preset["gather"]) * (1 + preset["refine"])
+    rays = RAYS_PER_PASS * patches * (preset["rays"] + preset["gather"]) * (1 + preset["refine"])
     seconds = FIXED_SECONDS + rays / (RAYS_PER_CORE_SECOND * usable_cores())
     return Preflight(patches, memory, method, seconds, tuple(problems))
 
 
-def _patches(scene, objects) -> int:
-    """Patches of each object: its surface (its faces' areas for a mesh, its bounding box's
-    for the rest) over the patch size the bake would use, but never fewer than its faces
-    (a patch is never coarser than a face); on both sides unless Backface Culling is on."""
-    surfaces, corners = [], []
-    for obj in objects:
-        matrix = np.array(obj.matrix_world)
-        box = np.array([obj.matrix_world @ _vector(c) for c in obj.bound_box])
-        corners.append(box)
-        faces = 0
-        if obj.type == "MESH" and len(obj.data.polygons):
-            faces = len(obj.data.polygons)
-            face_areas = np.empty(faces)
-            obj.data.polygons.foreach_get("area", face_areas)
-            area = face_areas.sum() * abs(np.linalg.det(matrix[:3, :3])) ** (2 / 3)
-        else:
-            size = np.ptp(box, axis=0)
-            area = 2 * (size[0] * size[1] + size[1] * size[2] + size[0] * size[2])
+def _patches(scene, depsgraph) -> int:
+    """Patches the bake would start from: every rendered object and instance, modifiers
+    applied, each face cut as core/patches.subdivide cuts it (a quad into a grid of
+    ceil(side / patch size) per side, any other face into triangles of k² pieces each,
+    k = ceil(longest edge / patch size)); on both sides unless Backface Culling is on. The
+    cuts along contacts (core/contacts.py) come on top and are not counted."""
+    groups: dict = {}                          # (mesh, scale, sides): [its face sizes, instances]
+    sizes_of: dict = {}                        # a mesh's face sizes, measured once however often instanced
+    boxes = []
+    for instance in depsgraph.object_instances:
+        obj = instance.object
+        if obj.type not in GEOMETRY or hidden_from_render(instance):
+            continue
+        matrix = np.array(instance.matrix_world)
+        sizes, box = _face_sizes(obj, sizes_of)
+        boxes.append(box @ matrix[:3, :3].T + matrix[:3, 3])
         culled = [slot.material.use_backface_culling for slot in obj.material_slots if slot.material]
-        surfaces.append((area, faces, 1 if culled and all(culled) else 2))
-    if not corners:
+        # Faces are cut by their lengths in the scene: a scaled instance, by the cube root of its
+        # matrix's determinant (exact for a uniform scale).
+        scale = round(abs(float(np.linalg.det(matrix[:3, :3]))) ** (1 / 3), 4)
+        key = (id(sizes), scale, 1 if culled and all(culled) else 2)
+        groups.setdefault(key, [sizes, 0])[1] += 1
+    if not boxes:
         return 0
     if scene.goral.patch_size > 0:
         patch = scene.goral.patch_size
     else:
-        extent = np.ptp(np.concatenate(corners), axis=0)
+        extent = np.ptp(np.concatenate(boxes), axis=0)
         patch = float(np.linalg.norm(extent)) * QUALITY[scene.goral.quality.lower()]["patch_fraction"]
-    return int(sum(sides * max(math.ceil(area / max(patch * patch, 1e-12)), faces)
-                   for area, faces, sides in surfaces))
+    total = 0
+    for (_, scale, sides), (sizes, count) in groups.items():
+        along, across, longest = (scale * length / max(patch, 1e-12) for length in sizes)
+        total += count * sides * int((_cuts(along) * _cuts(across)).sum() + (_cuts(longest) ** 2).sum())
+    return total
+
+
+def _face_sizes(obj, sizes_of: dict) -> tuple[tuple, np.ndarray]:
+    """A mesh's quads' longer pairs of opposite sides and its other faces' triangles'
+    longest edges (a fan from each face's first corner), and its bounding box's (8, 3)
+    corners, in the object's own space; measured once per mesh however often instanced."""
+    data = obj.data if obj.type == "MESH" else None
+    key = data.as_pointer() if data is not None else obj.as_pointer()
+    if key not in sizes_of:
+        mesh = data if data is not None else obj.to_mesh()
+        try:
+            sizes_of[key] = (_sizes_of(mesh), np.array([tuple(corner) for corner in obj.bound_box]))
+        finally:
+            if data is None:
+                obj.to_mesh_clear()
+    return sizes_of[key]
+
+
+def _sizes_of(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    co = np.empty(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("co", co)
+    loops = np.empty(len(mesh.loops), np.int64)
+    mesh.loops.foreach_get("vertex_index", loops)
+    starts, totals = (np.empty(len(mesh.polygons), np.int64) for _ in range(2))
+    mesh.polygons.foreach_get("loop_start", starts)
+    mesh.polygons.foreach_get("loop_total", totals)
+    corner = co.reshape(-1, 3)[loops]
+    quad = starts[totals == 4][:, None] + np.arange(4)
+    q = corner[quad]
+    side = lambda a, b: np.linalg.norm(q[:, a] - q[:, b], axis=1)  # noqa: E731
+    along, across = np.maximum(side(1, 0), side(2, 3)), np.maximum(side(3, 0), side(2, 1))
+    others = np.flatnonzero((totals != 4) & (totals >= 3))
+    count = totals[others] - 2                           # a k-gon's fan has k − 2 triangles
+    fans = np.repeat(others, count)
+    step = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)   # 0 … k − 3 in each
+    first, b, c = corner[starts[fans]], corner[starts[fans] + 1 + step], corner[starts[fans] + 2 + step]
+    longest = np.maximum.reduce([np.linalg.norm(b - first, axis=1), np.linalg.norm(c - b, axis=1),
+                                 np.linalg.norm(first - c, axis=1)])
+    return along, across, longest
+
+
+def _cuts(length: np.ndarray) -> np.ndarray:
+    """Pieces along a side of this many patch sizes (core/patches._cuts)."""
+    return np.maximum(1, np.ceil(length - 1e-9)).astype(np.int64)
 
 
 def _lit(scene, objects) -> bool:
@@ -164,9 +220,3 @@ def _exists(image) -> bool:
     import os
 
     return os.path.exists(bpy.path.abspath(image.filepath, library=image.library))
-
-
-def _vector(corner):
-    from mathutils import Vector
-
-    return Vector(corner)

@@ -207,7 +207,7 @@ def test_the_pre_flight_names_each_problem_with_what_to_do(cornell):
     from goral.addon import preflight
 
     found = preflight.check(bpy.context)
-    assert found.problems == () and found.patches > 0 and found.memory > 0 and found.seconds >= 1.0
+    assert found.problems == () and found.patches > 0 and found.memory > 0 and found.seconds > preflight.FIXED_SECONDS
     cornell.objects["Tall Block"].hide_render = True
     for light in [o for o in cornell.objects if o.type == "MESH"]:
         for slot in light.material_slots:
@@ -218,6 +218,35 @@ def test_the_pre_flight_names_each_problem_with_what_to_do(cornell):
     assert any("nothing lights the scene" in m for m in messages)
     cornell.goral.patch_size = 1e-4                                    # far past the memory budget
     assert any(level == "ERROR" and "Patch Size" in m for level, m in preflight.check(bpy.context).problems)
+
+
+def test_the_pre_flight_counts_the_patches_the_bake_cuts(cornell):
+    """Modifiers applied, instances counted, every face cut as the bake cuts it: the
+    estimate is within 10 % of the patches the bake starts from (contacts add theirs)."""
+    from goral.addon import headless, preflight
+    from goral.addon.export import export_scene
+    from goral.core.patches import subdivide
+    from goral.core.scene import check
+
+    block = cornell.objects["Tall Block"]
+    arrayed = block.modifiers.new("Array", "ARRAY")                    # a second block beside it
+    arrayed.relative_offset_displace = (1.2, 0.0, 0.0)
+    shelf = bpy.data.collections.new("Shelf")
+    shelf.objects.link(blends.plane(cornell, "Board", size=0.2, z=0.3))
+    cornell.collection.objects.unlink(shelf.objects["Board"])
+    for x in (-0.15, 0.15):                                            # two instances of it
+        empty = bpy.data.objects.new(f"Shelf {x}", None)
+        empty.instance_type, empty.instance_collection, empty.location = "COLLECTION", shelf, (x, 0.0, 0.2)
+        cornell.collection.objects.link(empty)
+    cornell.goral.quality = "MEDIUM"
+    preflight.forget()
+    estimate = preflight.check(bpy.context).patches
+
+    exported = export_scene(cornell, bpy.context.evaluated_depsgraph_get())
+    options = headless.BakeOptions(input=Path("cornell_box.blend"), quality="medium")
+    settings, _ = headless.bake_settings(options, exported.scene, cornell.unit_settings.scale_length)
+    patches = subdivide(check(exported.scene), settings.patch_size)
+    assert abs(estimate / len(patches) - 1) < 0.1, (estimate, len(patches))
 
 
 def test_the_panel_draws_in_every_state(cornell):
