@@ -24,7 +24,9 @@ def write_back(objects: list[ExportedObject], radiance: np.ndarray, irradiance: 
     skipped = sorted({o.key for o in objects if o.original is None})
     if skipped:
         warnings.append("instanced objects share their source's mesh, so their lighting is not "
-                        f"written (their report means are): {', '.join(skipped)}")
+                        f"written (their report means are): {', '.join(skipped)}; to bake each its own, "
+                        "make them real (Object > Apply > Make Instances Real) or bake copies "
+                        "(python -m goral bake --bake-copies)")
     _make_single_user(baked, warnings)
     for exported in baked:
         mesh = exported.original.data

@@ -413,6 +413,38 @@ def test_bake_copies_write_full_detail_and_hide_the_originals(tmp_path):
     assert np.allclose(colours, [0.6, 0.5, 0.4], rtol=1e-3)
 
 
+def instanced_boards(tmp_path) -> Path:
+    """A board in a collection instanced twice, one under a lamp and one far from it."""
+    scene = blends.empty_scene()
+    shelf = bpy.data.collections.new("Shelf")
+    board = blends.plane(scene, "Board", size=0.5, mat=blends.material("Grey", base=(0.5, 0.5, 0.5)))
+    scene.collection.objects.unlink(board)
+    shelf.objects.link(board)
+    for name, x in (("Near", 0.0), ("Far", 6.0)):
+        empty = bpy.data.objects.new(name, None)
+        empty.instance_type, empty.instance_collection, empty.location = "COLLECTION", shelf, (x, 0.0, 0.0)
+        scene.collection.objects.link(empty)
+    lamp = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", "POINT"))
+    lamp.data.energy, lamp.location = 100.0, (0.0, 0.0, 1.0)
+    scene.collection.objects.link(lamp)
+    blends.world(scene)
+    return blends.save(tmp_path / "boards.blend")
+
+
+def test_instances_are_named_with_the_fix_and_baked_as_copies_each_gets_its_own_light(tmp_path):
+    source = instanced_boards(tmp_path)
+    done = blends.bake(source, "--patch-size", "0.25", "--no-cache")
+    assert done.returncode == 0, done.stderr
+    warned = [line for line in done.stderr.splitlines() if line.startswith("goral: warning:")]
+    assert len(warned) == 1 and "Far/Board, Near/Board" in warned[0] and "Make Instances Real" in warned[0]
+    done = blends.bake(source, "--patch-size", "0.25", "--no-cache", "--bake-copies")
+    assert done.returncode == 0, done.stderr
+    near, far = (blends.corner_colours(tmp_path / "boards_baked.blend", f"{name}/Board (Goral)").mean()
+                 for name in ("Near", "Far"))
+    # 1/r² from the lamp: 1 m over the near board's centre, about 6.1 m from the far one's
+    assert near > 20 * far > 0
+
+
 def lamp_over(tmp_path, name: str, scale) -> Path:
     """A plane lit by a point lamp; the plane's object may be mirrored by its scale."""
     scene = blends.empty_scene()
