@@ -17,14 +17,14 @@ from .headless import QUALITY
 from .lights import hidden_from_render
 
 GEOMETRY = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
-# The estimate of a bake's time before it starts. Measured on the six sample scenes at
-# Medium, in one process on 2 cores (python -m goral bake --workers 0 --report, 2026-12-18):
-# - a pass casts 1.3–2.5 times its patches' form-factor and gather rays (shadow rays for
-#   direct light and the gather's nodes come on top), 1.5 for most scenes;
-# - everything but the export took 0.26–0.38 µs a ray cast on the 2 cores, the solve
-#   included: about 1.7 M rays per core-second;
-# - what is left (export, write-back) is a fraction of a second but for node set-ups
-#   that Cycles evaluates into light maps (8 s for node_room), which this leaves out.
+# The estimate of a bake's time before it starts, from the six sample scenes at Medium in
+# one process on 2 cores (bench/preflight.py, docs/results/preflight.json, 2026-12-18):
+# - a pass casts 1.15–2.45 times its patches' form-factor and gather rays (shadow rays for
+#   direct light and the gather's nodes come on top), about 1.5 for most scenes;
+# - everything but the export, the solve included, came to 1.6–2.5 M rays per core-second;
+#   1.7 M leaves room for an artist's Blender doing other work meanwhile;
+# - what is left (export, write-back) is a fraction of a second, but for node set-ups that
+#   Cycles evaluates into light maps (5.5 s for node_room), which this leaves out.
 RAYS_PER_PASS = 1.5
 RAYS_PER_CORE_SECOND = 1.7e6
 FIXED_SECONDS = 0.5
