@@ -520,6 +520,90 @@ def test_objects_sunk_into_standing_on_and_through_a_floor_match_cycles(tmp_path
         assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
 
 
+# A living room made with operators, as artists make one: a cube flipped inside out for
+# the room, Blender's default material (Principled, roughness 0.5, Specular IOR Level 0.5)
+# everywhere, a sofa built of boxes in a collection instanced twice, a table on legs made
+# by two Array modifiers, a generated colour-grid texture on a rug lying just over the
+# floor, a smooth ball resting on it; an area light 1 mm under the ceiling, a point lamp
+# in a corner and a spot at a wall. Measured with bpy 5.3.1 at medium: objects −0.3 …
+# +2.1 % by band against Cycles' diffuse part (512 samples). (Sofa arms whose outer faces lay in the
+# seat's end faces, coplanar and facing the same way, came out black in Cycles.)
+
+def _default(name, colour, **inputs):
+    material = bpy.data.materials.new(name)                  # as Material > New makes it
+    node = material.node_tree.nodes["Principled BSDF"]
+    node.inputs["Base Color"].default_value = (*colour, 1.0)
+    for key, value in inputs.items():
+        node.inputs[key].default_value = value
+    return material
+
+
+def _box(size, location, material, collection=None):
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=location)
+    obj = bpy.context.object
+    obj.scale = size
+    bpy.ops.object.transform_apply(scale=True)
+    obj.data.materials.append(material)
+    if collection is not None:
+        bpy.context.scene.collection.objects.unlink(obj)
+        collection.objects.link(obj)
+    return obj
+
+
+def test_a_living_room_made_with_operators_matches_the_diffuse_part_of_cycles(tmp_path, cache):
+    scene = blends.empty_scene()
+    scene.render.resolution_x, scene.render.resolution_y = 96, 72
+    room = _box((5.0, 4.0, 2.6), (0.0, 0.0, 1.3), _default("Wall Paint", (0.75, 0.72, 0.68)))
+    room.name = "Room"
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.flip_normals()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.mesh.primitive_plane_add(size=1.0, location=(0.0, 0.0, 0.0005))
+    rug = bpy.context.object
+    rug.name, rug.scale = "Rug", (2.0, 1.4, 1.0)
+    grid = _default("Rug", (0.8, 0.8, 0.8))
+    texture = grid.node_tree.nodes.new("ShaderNodeTexImage")
+    texture.image = bpy.data.images.new("Grid", 512, 512)
+    texture.image.generated_type = "COLOR_GRID"
+    grid.node_tree.links.new(texture.outputs["Color"], grid.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    rug.data.materials.append(grid)
+    sofa = bpy.data.collections.new("Sofa")
+    scene.collection.children.link(sofa)
+    fabric = _default("Sofa Fabric", (0.15, 0.3, 0.55), Roughness=0.8)
+    for size, location in (((1.5, 0.65, 0.45), (0.0, -0.125, 0.225)), ((2.0, 0.25, 0.9), (0.0, 0.325, 0.45)),
+                           ((0.25, 0.65, 0.65), (-0.875, -0.125, 0.325)), ((0.25, 0.65, 0.65), (0.875, -0.125, 0.325))):
+        _box(size, location, fabric, sofa)
+    bpy.context.view_layer.layer_collection.children["Sofa"].exclude = True    # the source stays out
+    for name, (x, y, turn) in (("Sofa A", (0.0, 1.4, 0.0)), ("Sofa B", (-1.9, -0.2, -math.pi / 2))):
+        empty = bpy.data.objects.new(name, None)
+        empty.instance_type, empty.instance_collection = "COLLECTION", sofa
+        empty.location, empty.rotation_euler = (x, y, 0.0), (0.0, 0.0, turn)
+        scene.collection.objects.link(empty)
+    oak = _default("Oak", (0.5, 0.32, 0.18), Roughness=0.4)
+    _box((1.2, 0.6, 0.04), (0.3, -0.2, 0.42), oak).name = "Table"
+    bpy.ops.mesh.primitive_cylinder_add(radius=0.03, depth=0.4, location=(-0.25, -0.45, 0.2))
+    legs = bpy.context.object
+    legs.name = "Legs"
+    for offset in ((1.1, 0.0, 0.0), (0.0, 0.5, 0.0)):
+        array = legs.modifiers.new("Array", "ARRAY")
+        array.use_relative_offset, array.use_constant_offset, array.constant_offset_displace = False, True, offset
+    legs.data.materials.append(oak)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.25, location=(1.5, -1.2, 0.25))
+    bpy.context.object.name = "Ball"
+    bpy.ops.object.shade_smooth()
+    bpy.context.object.data.materials.append(_default("Orange", (0.8, 0.3, 0.05)))
+    lamp(scene, "AREA", 150.0, (0.0, 0.0, 2.599), (0.0, 0.0, 0.0), size=1.0)
+    lamp(scene, "POINT", 60.0, (2.1, 1.6, 1.6), shadow_soft_size=0.1)
+    lamp(scene, "SPOT", 80.0, (-2.0, -1.6, 2.2), (-0.8, -0.4, 0.9), spot_size=math.radians(60))
+    blends.world(scene)
+    blends.aim(blends.camera(scene, location=(2.3, -1.8, 1.5)), (-0.5, 0.6, 0.6)).data.lens = 18.0
+    _, _, rows = diffuse_means(tmp_path, blends.save(tmp_path / "living_room.blend"), 512, cache)
+    print(f"\nliving room\n{table(rows)}")
+    assert {"Room", "Rug", "Table", "Ball"} <= {row[0] for row in rows}
+    for name, theirs, mine, _ in rows:
+        assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
+
+
 # A glossy floor of black base (default Principled, roughness 0.5) under a spot that lights
 # only the floor; a white Lambert wall beside it gets no light but what the floor's specular
 # layer reflects. Measured with bpy 5.0.1 at medium: the wall +6.9 % against Cycles with
