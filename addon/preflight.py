@@ -13,6 +13,7 @@ import numpy as np
 from ..core import methods
 from ..core.errors import SceneError
 from ..core.formfactors import FormFactorSettings
+from ..core.patches import cuts
 from .headless import QUALITY
 from .lights import hidden_from_render
 
@@ -132,8 +133,8 @@ def _patches(scene, depsgraph) -> int:
         patch = float(np.linalg.norm(extent)) * QUALITY[scene.goral.quality.lower()]["patch_fraction"]
     total = 0
     for (_, scale, sides), (sizes, count) in groups.items():
-        along, across, longest = (scale * length / max(patch, 1e-12) for length in sizes)
-        total += count * sides * int((_cuts(along) * _cuts(across)).sum() + (_cuts(longest) ** 2).sum())
+        along, across, longest = (cuts(scale * length, max(patch, 1e-12)) for length in sizes)
+        total += count * sides * int((along * across).sum() + (longest ** 2).sum())
     return total
 
 
@@ -175,10 +176,6 @@ def _sizes_of(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                                  np.linalg.norm(first - c, axis=1)])
     return along, across, longest
 
-
-def _cuts(length: np.ndarray) -> np.ndarray:
-    """Pieces along a side of this many patch sizes (core/patches._cuts)."""
-    return np.maximum(1, np.ceil(length - 1e-9)).astype(np.int64)
 
 
 def _lit(scene, objects) -> bool:

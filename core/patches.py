@@ -218,8 +218,8 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
     xyz = quads[..., :3]
     along = np.maximum(_length(xyz[:, 1] - xyz[:, 0]), _length(xyz[:, 2] - xyz[:, 3]))
     across = np.maximum(_length(xyz[:, 3] - xyz[:, 0]), _length(xyz[:, 2] - xyz[:, 1]))
-    m = _cuts(along, patch_size)
-    n = _cuts(across, patch_size)
+    m = cuts(along, patch_size)
+    n = cuts(across, patch_size)
     for mm, nn in set(zip(m.tolist(), n.tolist())):
         chosen = (m == mm) & (n == nn)
         weights = _grid_weights(mm, nn)                        # (mm*nn, 4, 4)
@@ -232,7 +232,7 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
     if len(tri_corner):
         tris = points[tri_corner]
         longest = _length(tris[..., :3] - tris[:, [1, 2, 0], :3]).max(axis=1)
-        k = _cuts(longest, patch_size)
+        k = cuts(longest, patch_size)
         for kk in np.unique(k):
             chosen = k == kk
             weights = _triangle_weights(int(kk))                 # (kk*kk, 3, 3)
@@ -376,7 +376,9 @@ def _length(x: np.ndarray) -> np.ndarray:
     return np.linalg.norm(x, axis=-1)
 
 
-def _cuts(length: np.ndarray, patch_size: float) -> np.ndarray:
+def cuts(length: np.ndarray, patch_size: float) -> np.ndarray:
+    """Pieces a side of ``length`` is cut into: at most about ``patch_size`` each, one at least
+    (the add-on's pre-flight counts patches with it too)."""
     return np.maximum(1, np.ceil(length / patch_size - 1e-9)).astype(np.int64)
 
 

@@ -66,13 +66,13 @@ _EXTENDED_USAGES = {
 
 def cert_file(role: str) -> str:
     """File name of a role's certificate: ``worker`` -> ``worker.pem``."""
-    _check_role(role)
+    check_role(role)
     return f"{role}.pem"
 
 
 def key_file(role: str) -> str:
     """File name of a role's private key: ``worker`` -> ``worker-key.pem``."""
-    _check_role(role)
+    check_role(role)
     return f"{role}-key.pem"
 
 
@@ -218,7 +218,8 @@ def check_certificate_files(ca_path: Path, cert_path: Path, key_path: Path, role
     return paths
 
 
-def _check_role(role: str) -> None:
+def check_role(role: str) -> None:
+    """Refuse (ValueError) a role that is none of ROLES."""
     if role not in ROLES:
         raise ValueError(f"unknown farm role {role!r}; valid roles: {', '.join(ROLES)}")
 

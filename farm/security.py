@@ -14,7 +14,7 @@ from pathlib import Path
 from distributed.security import Security
 
 from ..core.errors import FarmError
-from .certs import ROLES, check_certificate_files, check_farm_certificate
+from .certs import ROLES, check_certificate_files, check_farm_certificate, check_role
 
 
 class InsecureAddress(FarmError):
@@ -39,8 +39,7 @@ def security_for(role: str, tls_dir: Path | None) -> Security | None:
         A file is missing, unreadable, expired, from another CA, or a key does
         not match its certificate; the message names the file and the fix.
     """
-    if role not in ROLES:
-        raise ValueError(f"unknown farm role {role!r}; valid roles: {', '.join(ROLES)}")
+    check_role(role)
     if tls_dir is None:
         return None
     return _security({role: check_farm_certificate(Path(tls_dir), role)})
@@ -49,8 +48,7 @@ def security_for(role: str, tls_dir: Path | None) -> Security | None:
 def security_from_files(role: str, ca_file: Path, cert: Path, key: Path) -> Security:
     """`security_for` from three files named one by one, as dask-jobqueue's job scripts
     pass them to a worker (``--tls-ca-file``, ``--tls-cert``, ``--tls-key``)."""
-    if role not in ROLES:
-        raise ValueError(f"unknown farm role {role!r}; valid roles: {', '.join(ROLES)}")
+    check_role(role)
     return _security({role: check_certificate_files(ca_file, cert, key, role)})
 
 
