@@ -157,7 +157,7 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", type=Path, metavar="SCENE.blend", help="the Blender scene to bake")
     parser.add_argument("-o", "--output", type=Path, metavar="OUT.blend",
                         help="the baked .blend to write (default: SCENE_baked.blend beside the input; "
-                        "the input is never changed unless this names it)")
+                        "the input is never changed: every output must be a file of its own)")
     parser.add_argument("--render", type=Path, action="append", default=[], metavar="PATH",
                         help="also render the scene camera: .exr writes linear radiance, .png the "
                         "display image through the scene's view transform; may be repeated")

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,10 +19,12 @@ from .. import __version__
 from ..core import bake as core_bake
 from ..core import images, render
 from ..core.cache import FormFactorCache
-from ..core.errors import GoralError, SceneError
+from ..core.errors import SceneError
 from ..core.formfactors import FormFactorSettings
 from .export import export_scene
 from .lights import export_camera
+from . import outputs
+from .outputs import Output, UsageError, check_input, move_into_place, prepare
 from .writeback import write_back, write_copies
 
 # Quality presets. Patch size is a fraction of the scene's bounding-box diagonal, so a
@@ -39,10 +39,6 @@ QUALITY = {
     "high": {"patch_fraction": 1 / 48, "samples": 3, "rays": 1024, "gather": 1024, "refine": 2,
              "tolerance": 1e-6, "aa": 4, "pixel_emitters": True},
 }
-
-
-class UsageError(GoralError):
-    """The command line asks for something that cannot be done (exit 2)."""
 
 
 @dataclass
@@ -79,27 +75,24 @@ class BakeOptions:
 
 
 def check_paths(options: BakeOptions) -> Path:
-    """Refuse bad inputs and unwritable outputs before any work; returns the .blend to write."""
-    source = options.input
-    if source.suffix.lower() != ".blend":
-        raise UsageError(f"{source} is not a .blend file: give a Blender scene to bake")
-    if source.is_dir():
-        raise UsageError(f"{source} is a folder, not a .blend file: give the scene inside it")
-    if not source.is_file():
-        raise UsageError(f"{source} does not exist: check the path")
-    try:
-        with open(source, "rb"):
-            pass
-    except OSError as error:
-        raise UsageError(f"{source} cannot be read ({error.strerror}): give yourself read permission "
-                         "(chmod u+r), or bake a copy you can read") from None
-    output = options.output or source.with_name(f"{source.stem}_baked.blend")
-    for path in [output, *options.renders, *([options.report] if options.report else [])]:
-        _check_writable(path)
+    """Refuse bad inputs and outputs before any work (unwritable, too long, a folder, the
+    input or each other: see outputs.py); returns the .blend to write."""
+    check_input(options.input)
     for path in options.renders:
-        if path.suffix.lower() not in {".exr", ".png"}:
+        if path.suffix.lower() not in {".exr", ".png"} and not path.is_dir():   # a folder: said below
             raise UsageError(f"--render {path}: use a .exr (linear radiance) or .png (display) path")
-    return output
+    files = output_files(options)
+    prepare(options.input, files)
+    return files[0].path
+
+
+def output_files(options: BakeOptions) -> list[Output]:
+    """Every file the bake writes, the .blend first."""
+    source = options.input
+    blend = Output("-o", options.output or source.with_name(f"{source.stem}_baked.blend"), blend=True,
+                   default=options.output is None)
+    return [blend, *(Output("--render", path) for path in options.renders),
+            *([Output("--report", options.report)] if options.report else [])]
 
 
 def check_size(depsgraph, options: BakeOptions) -> None:
@@ -130,23 +123,6 @@ def open_blend(path: Path) -> None:
         why = why.removeprefix("Error:").strip().rstrip(".")
         raise UsageError(f"{path} is not a .blend Blender can open ({why}): it may be damaged or cut short; "
                          "open it in Blender, or give another file") from None
-
-
-def _check_writable(path: Path) -> None:
-    """Try it: make and drop a scratch file where the output (or its missing folder) would go.
-
-    Permission bits say little as root or on special file systems; a real attempt does.
-    """
-    existing = path.parent.resolve()
-    while not existing.exists():
-        existing = existing.parent
-    try:
-        if path.is_dir() or not existing.is_dir():
-            raise OSError
-        with tempfile.TemporaryFile(dir=existing):
-            pass
-    except OSError:
-        raise UsageError(f"cannot write {path}: choose a path in a folder you can write to") from None
 
 
 def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
@@ -280,7 +256,7 @@ def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report
     def stage(final: Path) -> Path:
         """A temporary name for ``final``, noted before anything is written to it (a
         signal in between leaves nothing behind)."""
-        staged.append((_temporary(final), final))
+        staged.append((outputs.temporary(final), final))
         return staged[-1][0]
 
     try:
@@ -301,31 +277,3 @@ def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report
         for temporary, _ in staged:
             temporary.unlink(missing_ok=True)
 
-
-def move_into_place(staged: list[tuple[Path, Path]]) -> None:
-    """Move each (temporary, final) into place, all or nothing: the files the moves replace
-    are kept aside until every move has worked, and put back if one fails."""
-    placed, kept = [], []
-    try:
-        for temporary, final in staged:
-            if final.exists():
-                aside = _temporary(final)
-                os.replace(final, aside)
-                kept.append((aside, final))
-            os.replace(temporary, final)
-            placed.append(final)
-    except BaseException:
-        for final in placed:
-            final.unlink(missing_ok=True)
-        for aside, final in kept:
-            os.replace(aside, final)
-        raise
-    for aside, _ in kept:
-        aside.unlink(missing_ok=True)
-
-
-def _temporary(path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(handle)
-    return Path(name)
