@@ -583,9 +583,17 @@ def _resolved(settings: BakeSettings, method: str) -> BakeSettings:
 
 def _direct(geometry: PatchGeometry, lights, escape: np.ndarray, settings: BakeSettings,
             run: JobRunner) -> np.ndarray:
-    """Direct irradiance of every patch (n, 3), as row-block jobs of the form-factor stage's size."""
+    """Direct irradiance of every patch (n, 3), as row-block jobs of the form-factor stage's
+    size, and one job per lamp whose light falls between some patch's sample points: its
+    rays bring that light to those patches (``lighting.lamp_flux``)."""
     n = len(geometry.patches)
-    jobs = [(geometry, lights, escape[lo:hi], lo, hi, settings.light_samples, settings.form_factors.seed)
+    samples, seed = settings.light_samples, settings.form_factors.seed
+    jobs = [(geometry, lights, escape[lo:hi], lo, hi, samples, seed)
             for lo, hi in formfactors.row_blocks(n, settings.form_factors)]
     parts = run(lighting.direct_irradiance, jobs)
-    return np.concatenate(parts) if parts else np.zeros((0, 3))
+    direct = np.concatenate(parts) if parts else np.zeros((0, 3))
+    narrow = [(geometry, lights.lamps, index, samples, seed)
+              for index in lighting.footprint_lamps(lights.lamps, geometry.patches, samples)]
+    for patch, irradiance in run(lighting.lamp_flux, narrow) if narrow else ():
+        direct[patch] += irradiance
+    return direct

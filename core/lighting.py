@@ -10,13 +10,14 @@ import numpy as np
 from .formfactors import point_to_polygons
 from .geometry import PatchGeometry
 from .polygons import triangulate
-from .sampling import job_rng, shuffled_strata, tangent_frames
+from .sampling import job_rng, shuffled_strata, stratified_square, tangent_frames
 from .scene import AreaEmitters, CheckedScene, Lamps
 
 
 def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
                     geometry: PatchGeometry | None = None, lift: np.ndarray | None = None,
-                    rng: np.random.Generator | None = None, shadow_rays: int = 4) -> np.ndarray:
+                    rng: np.random.Generator | None = None, shadow_rays: int = 4,
+                    skip: np.ndarray | None = None) -> np.ndarray:
     """Irradiance from point, spot and sun lamps at points, with their shadows.
 
     A lamp with a size (a point or spot's radius, a sun's angle) casts soft shadows, as in
@@ -29,6 +30,7 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
     points, normals : (k, 3) float64 (unit normals)
     geometry : if given, its tracer casts shadow rays
     lift : (k,) how far off the surface shadow rays start (the tracer's epsilon if None)
+    skip : (k, l) bool, lamps left out at points (their light there is carried by ``lamp_flux``)
 
     Returns
     -------
@@ -54,6 +56,8 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
                 value *= spot_falloff(-towards @ lamps.direction[index],
                                       lamps.spot_size[index], lamps.spot_blend[index])
             size = lamps.radius[index]
+        if skip is not None:
+            value = np.where(skip[:, index], 0.0, value)
         lit = np.flatnonzero(value > 0)
         if geometry is not None and len(lit):
             if size > 0 and rng is not None:
@@ -274,11 +278,12 @@ class DirectLights:
         return digest.hexdigest()
 
     def irradiance(self, geometry: PatchGeometry, points: np.ndarray, normals: np.ndarray,
-                   lift: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Irradiance from lamps, area lights and emissive faces at points, (k, 3); no sky."""
+                   lift: np.ndarray, rng: np.random.Generator, skip: np.ndarray | None = None) -> np.ndarray:
+        """Irradiance from lamps, area lights and emissive faces at points, (k, 3); no sky.
+        ``skip`` (k, l) leaves lamps out where True (see ``lamp_irradiance``)."""
         total = np.zeros((len(points), 3))
         if len(self.lamps):
-            total += lamp_irradiance(self.lamps, points, normals, geometry, lift, rng, self.shadow_rays)
+            total += lamp_irradiance(self.lamps, points, normals, geometry, lift, rng, self.shadow_rays, skip)
         if len(self.area):
             total += area_irradiance(self.area, points, normals, rng, geometry, self.shadow_rays, lift)
         if len(self.faces):
@@ -337,11 +342,117 @@ def direct_irradiance(geometry: PatchGeometry, lights: DirectLights, escape: np.
 
     Lights are averaged over midpoints of per_axis² strata of each patch; the sky adds
     π·L_sky times the share of the patch's hemisphere that escapes (``escape`` (r,)).
+    A lamp whose light on a patch is smaller than its strata (``footprints``) is left out
+    here: ``lamp_flux`` carries it there.
     """
     rows = np.arange(start, stop)
     points = geometry.patches.stratum_points(rows, per_axis)
     r, s, _ = points.shape
     normals = np.repeat(geometry.patches.normals[rows], s, axis=0)
+    skip = None
+    if len(lights.lamps):
+        small = footprints(lights.lamps, geometry.patches, rows, per_axis)
+        skip = np.repeat(small, s, axis=0) if small.any() else None
     total = lights.irradiance(geometry, points.reshape(-1, 3), normals, geometry.lift(np.repeat(rows, s)),
-                              job_rng(seed, start, stop, 1))
+                              job_rng(seed, start, stop, 1), skip)
     return total.reshape(r, s, 3).mean(axis=1) + np.pi * np.asarray(lights.sky)[None, :] * escape[:, None]
+
+
+# Where a point or spot lamp's light on a patch is smaller than this many of the patch's
+# sample spacings, sample points would miss it (or catch it by luck): its light there is
+# carried by rays from the lamp instead (``lamp_flux``). A spot's footprint is its cone's
+# radius at the patch: 10°-35° spots 3 m over a floor with 0.33 m spacings were off by
+# 5-44 % in total below 3 spacings, within 3 % above. A point's (or a spot's) light near a
+# surface peaks under it with the width of its height: 4 midpoints under a lamp at 1
+# spacing are 4 % off, at 1/2 spacing 17 %, at 1/4 spacing 52 %.
+FOOTPRINT_SPACINGS = 3.0
+HEIGHT_SPACINGS = 1.0
+# Rays per lamp and axis of their strata: 256² stratified over the cone's solid angle.
+LAMP_RAYS_PER_AXIS = 256
+
+
+def footprints(lamps: Lamps, patches, rows: np.ndarray, per_axis: int) -> np.ndarray:
+    """Where a lamp's light can fall between a patch's per_axis² sample points, (r, l) bool.
+
+    A spot's cone lands on a patch as a disk of radius d·tan(size/2) at distance d; any
+    lamp's light on a plane it is close to peaks under it within its height h. Either
+    narrower than the patch's sample spacing √A / per_axis (times FOOTPRINT_SPACINGS or
+    HEIGHT_SPACINGS) is a footprint the sample points do not resolve. Suns never are.
+    """
+    small = np.zeros((len(rows), len(lamps)), bool)
+    for index in range(len(lamps)):
+        small[:, index] = _footprint(lamps, index, patches, rows, per_axis)
+    return small
+
+
+def _footprint(lamps: Lamps, index: int, patches, rows: np.ndarray, per_axis: int) -> np.ndarray:
+    """``footprints`` of lamp ``index`` alone, (r,) bool."""
+    if lamps.kind[index] == "sun":
+        return np.zeros(len(rows), bool)
+    centres, normals = patches.centres[rows], patches.normals[rows]
+    spacing = np.sqrt(patches.areas[rows]) / per_axis
+    reach = np.linalg.norm(patches.corners[rows] - centres[:, None], axis=2).max(axis=1)
+    offset = lamps.position[index] - centres
+    height = np.einsum("kd,kd->k", offset, normals)
+    lateral = np.linalg.norm(offset - height[:, None] * normals, axis=1)
+    found = (height < HEIGHT_SPACINGS * spacing) & (lateral < reach + HEIGHT_SPACINGS * spacing)
+    half = lamps.spot_size[index] / 2
+    if lamps.kind[index] == "spot" and half < np.pi / 2:
+        found |= np.linalg.norm(offset, axis=1) * np.tan(half) < FOOTPRINT_SPACINGS * spacing
+    return found & (height > 0)
+
+
+def footprint_lamps(lamps: Lamps, patches, per_axis: int) -> list[int]:
+    """The lamps whose light falls between the sample points of some patch."""
+    if not len(lamps) or not len(patches):
+        return []
+    small = footprints(lamps, patches, np.arange(len(patches)), per_axis)
+    return np.flatnonzero(small.any(axis=0)).tolist()
+
+
+def lamp_flux(geometry: PatchGeometry, lamps: Lamps, index: int, per_axis: int = 2,
+              seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Job: lamp ``index``'s irradiance on the patches where ``footprints`` finds its light
+    smaller than their sample points, as the power its rays bring them over their area.
+
+    LAMP_RAYS_PER_AXIS² rays leave the lamp stratified over the solid angle it lights (its
+    cone, or all directions), each carrying I·falloff·dω (I = P/4π, Cycles' spot falloff,
+    the soft falloff d²/(d²+r²) at the distance it travels), to the first surface it
+    meets: the patch's average irradiance, whatever the patch's size, with its shadows
+    (hard: from the lamp's centre). Random numbers depend on the seed and the lamp alone.
+
+    Returns
+    -------
+    patch : (m,) int64, patches lit this way
+    irradiance : (m, 3) float64, W/m²
+    """
+    patches = geometry.patches
+    small = _footprint(lamps, index, patches, np.arange(len(patches)), per_axis)
+    if not small.any():
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    spot = lamps.kind[index] == "spot"
+    cos_edge = np.cos(lamps.spot_size[index] / 2) if spot else -1.0
+    uv = stratified_square(1, LAMP_RAYS_PER_AXIS, job_rng(seed, index, 5))[0]
+    cosine = 1 - uv[:, 0] * (1 - cos_edge)                   # uniform in solid angle
+    sine = np.sqrt(np.maximum(1 - cosine ** 2, 0.0))
+    turn = 2 * np.pi * uv[:, 1]
+    axis = lamps.direction[index]
+    across, up = (frame[0] for frame in tangent_frames(axis[None]))
+    directions = (cosine[:, None] * axis + sine[:, None] * np.cos(turn)[:, None] * across
+                  + sine[:, None] * np.sin(turn)[:, None] * up)
+    # Each ray's share of the lamp's power: its solid angle over 4π, times the falloff.
+    weight = np.full(len(cosine), 2 * np.pi * (1 - cos_edge) / len(cosine) / (4 * np.pi))
+    if spot:
+        weight *= spot_falloff(cosine, lamps.spot_size[index], lamps.spot_blend[index])
+    live = np.flatnonzero(weight > 0)
+    directions, weight = directions[live], weight[live]
+    hits = geometry.tracer.intersect(np.broadcast_to(lamps.position[index], directions.shape), directions)
+    if lamps.soft_falloff[index] and lamps.radius[index] > 0:
+        squared = np.where(np.isfinite(hits.distance), hits.distance, 0.0) ** 2
+        weight = weight * squared / np.maximum(squared + lamps.radius[index] ** 2, 1e-300)
+    patch = geometry.hit_patches(directions, hits)
+    kept = patch >= 0
+    kept[kept] = small[patch[kept]]
+    share = np.bincount(patch[kept], weight[kept], minlength=len(patches))
+    lit = np.flatnonzero(share > 0)
+    return lit, (share[lit] / patches.areas[lit])[:, None] * lamps.power[index]

@@ -6,7 +6,8 @@ import pytest
 
 from goral.core.bake import BakeSettings, bake
 from goral.core.geometry import PatchGeometry
-from goral.core.lighting import lamp_irradiance, spot_falloff
+from goral.core.lighting import (DirectLights, direct_irradiance, footprint_lamps, lamp_irradiance,
+                                 spot_falloff)
 from goral.core.patches import subdivide
 from goral.core.scene import AreaEmitters, Lamps, Scene, check
 
@@ -184,3 +185,107 @@ def test_soft_falloff_of_a_point_light_with_radius_matches_cycles():
     assert centre_radiance(lamps=soft) == pytest.approx([CYCLES_POINT_100W * CYCLES_SOFT_FALLOFF_R05] * 3,
                                                         rel=2e-3)
     assert centre_radiance(lamps=hard) == pytest.approx([CYCLES_POINT_100W] * 3, rel=2e-3)
+
+
+# Narrow and near lamps over coarse patches: a patch's direct light is its area average,
+# so the light a floor receives is the lamp's flux onto it, however few its sample points.
+
+def cone_flux(power: float, size: float, blend: float) -> float:
+    """A spot's flux, W: I = P/4π times its falloff integrated over the cone's solid angle,
+    dω = 2π d(cos θ), by the trapezoidal rule on 200 001 cosines (blend's smoothstep in)."""
+    cosine = np.linspace(np.cos(size / 2), 1.0, 200_001)
+    return power / (4 * np.pi) * 2 * np.pi * np.trapezoid(spot_falloff(cosine, size, blend), cosine)
+
+
+def floor_flux(result) -> float:
+    """Σ A·H over the floor's front patches: the power its direct light brings, W (one band)."""
+    front = result.patches.side > 0
+    return float(result.patches.areas[front] @ result.direct[front, 0])
+
+
+def spot_over_floor(degrees, half, patch_size, height=1.0, blend=0.15, **extra):
+    floor = [[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]]
+    lamps = Lamps.make([{"kind": "spot", "position": (0.013, -0.021, height), "direction": (0, 0, -1),
+                         "power": (1000.0,) * 3, "spot_size": np.radians(degrees), "spot_blend": blend,
+                         "radius": 0.0}])
+    scene = Scene.from_polygons([floor] + extra.pop("more", []), rho=RHO, two_sided=True, lamps=lamps)
+    return bake(scene, BakeSettings(patch_size=patch_size, light_samples=2, **extra))
+
+
+@pytest.mark.parametrize("degrees", [1, 2])
+def test_a_narrow_spot_brings_its_flux_to_coarse_patches(degrees):
+    # 1 m patches (0.5 m between sample points) under a cone 17-35 mm wide at the floor:
+    # every sample point misses it, yet the floor receives all of the cone's flux.
+    result = spot_over_floor(degrees, 2.0, 1.0)
+    expected = cone_flux(1000.0, np.radians(degrees), 0.15)
+    assert floor_flux(result) == pytest.approx(expected, rel=0.02)
+    lit = result.direct[:, 0] > 0
+    assert 1 <= lit.sum() <= 4                                 # the patches under the cone
+    assert result.solution.radiosity[lit, 0] == pytest.approx(RHO * result.direct[lit, 0])
+    shown = result.patch_radiance[result.patches.side > 0, 0]
+    assert result.patches.areas[result.patches.side > 0] @ shown == pytest.approx(RHO * expected / np.pi,
+                                                                                   rel=0.02)
+
+
+@pytest.mark.parametrize("degrees", [1, 2])
+def test_a_narrow_spot_over_fine_patches_gives_the_same_flux(degrees):
+    # 5 mm patches (2.5 mm between sample points) resolve the cone: their sample points
+    # integrate it, as they always did (no bake: 1600 patches' form factors are not needed).
+    floor = [[-0.1, -0.1, 0], [0.1, -0.1, 0], [0.1, 0.1, 0], [-0.1, 0.1, 0]]
+    lamps = Lamps.make([{"kind": "spot", "position": (0.013, -0.021, 1.0), "direction": (0, 0, -1),
+                         "power": (1000.0,) * 3, "spot_size": np.radians(degrees), "spot_blend": 0.15,
+                         "radius": 0.0}])
+    patches = subdivide(check(Scene.from_polygons([floor], rho=RHO, two_sided=False, lamps=lamps)), 0.005)
+    assert footprint_lamps(lamps, patches, 2) == []
+    lights = DirectLights(lamps, AreaEmitters.none(), AreaEmitters.none(), np.zeros(3))
+    direct = direct_irradiance(PatchGeometry(patches), lights, np.zeros(len(patches)), 0, len(patches))
+    expected = cone_flux(1000.0, np.radians(degrees), 0.15)
+    assert patches.areas @ direct[:, 0] == pytest.approx(expected, rel=0.02)
+    coarse = floor_flux(spot_over_floor(degrees, 2.0, 1.0))
+    assert coarse == pytest.approx(patches.areas @ direct[:, 0], rel=0.03)
+
+
+def test_a_narrow_spot_lights_what_it_meets_first():
+    # A 20 cm plate halfway down takes the whole cone; the floor under it gets nothing.
+    plate = [[-0.1, -0.1, 0.5], [0.1, -0.1, 0.5], [0.1, 0.1, 0.5], [-0.1, 0.1, 0.5]]
+    result = spot_over_floor(2, 2.0, 1.0, more=[plate])
+    expected = cone_flux(1000.0, np.radians(2), 0.15)
+    on_plate = (result.patches.face == 1) & (result.patches.normals[:, 2] > 0)
+    assert result.patches.areas[on_plate] @ result.direct[on_plate, 0] == pytest.approx(expected, rel=0.02)
+    on_floor = result.patches.face == 0
+    assert np.all(result.direct[on_floor] == 0)
+
+
+def test_a_lamp_near_a_coarse_patch_brings_it_its_flux():
+    # A point lamp 5 cm over a 6 m floor cut into 2 m patches: its light peaks within 5 cm
+    # of the point under it, far from every sample point. The floor's flux is I·Ω, Ω the
+    # solid angle the floor fills seen from the lamp (Van Oosterom & Strackee, per triangle).
+    floor = np.array([[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]], float)
+    lamp = np.array([0.1, 0.2, 0.05])
+    scene = Scene.from_polygons([floor], rho=RHO, two_sided=False, lamps=Lamps.make(
+        [{"kind": "point", "position": lamp, "power": (1000.0,) * 3, "radius": 0.0}]))
+    result = bake(scene, BakeSettings(patch_size=2.0, light_samples=2))
+    a, b, c, d = floor - lamp
+    omega = sum(2 * np.arctan2(abs(np.dot(p, np.cross(q, r))),
+                               np.linalg.norm(p) * np.linalg.norm(q) * np.linalg.norm(r) + np.dot(p, q)
+                               * np.linalg.norm(r) + np.dot(p, r) * np.linalg.norm(q) + np.dot(q, r) * np.linalg.norm(p))
+                for p, q, r in ((a, b, c), (a, c, d)))
+    assert floor_flux(result) == pytest.approx(1000.0 / (4 * np.pi) * omega, rel=0.01)
+
+
+@pytest.mark.parametrize("lamp", [
+    {"kind": "spot", "position": (0.1, 0.2, 3.0), "spot_size": np.radians(60)},
+    {"kind": "point", "position": (0.1, 0.2, 3.0)},
+])
+def test_wide_lamps_are_integrated_at_the_sample_points_as_before(lamp):
+    # A 60° spot or a point lamp 3 m up lights the floor's 0.7 m patches over many sample
+    # points: no ray from the lamp, the patches' direct light is the mean at their midpoints.
+    floor = [[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]]
+    lamps = Lamps.make([{**lamp, "direction": (0, 0, -1), "power": (1000.0,) * 3, "radius": 0.0}])
+    scene = Scene.from_polygons([floor], rho=RHO, two_sided=False, lamps=lamps)
+    result = bake(scene, BakeSettings(patch_size=0.7, light_samples=2))
+    assert footprint_lamps(lamps, result.patches, 2) == []
+    points = result.patches.stratum_points(np.arange(len(result.patches)), 2)
+    normals = np.tile(UP, (points.shape[0] * points.shape[1], 1))
+    at_points = lamp_irradiance(lamps, points.reshape(-1, 3), normals).reshape(points.shape)
+    np.testing.assert_allclose(result.direct, at_points.mean(axis=1), rtol=1e-12)
