@@ -385,9 +385,10 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         result.rays += earlier.rays
         result.warnings = earlier.warnings + result.warnings
     result.elements = {"initial": initial, "final": len(result.patches)}
+    skipped = checked.skipped_warning()
     # Once each: F and the gather (and every refinement pass) share one cache, whose
     # trouble each would report again.
-    result.warnings = list(dict.fromkeys(result.warnings))
+    result.warnings = list(dict.fromkeys(([skipped] if skipped else []) + result.warnings))
     return result
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SceneError
-from .polygons import newell_normals
+from .polygons import convex_faces, newell_normals, tangled_faces, tangled_normals, triangle_vectors, triangulate
 
 LAMP_KINDS = ("point", "spot", "sun")
 
@@ -131,6 +131,8 @@ class Scene:
     corner_colour : (c, 3) float64 linear, a base colour per corner (a Color Attribute),
         used on the faces where ``face_painted`` is set instead of ``rho``
     face_painted : (f,) bool
+    object_names : the name of each object ``object_id`` counts, for messages (empty:
+        messages count objects instead of naming them)
     """
 
     vertices: np.ndarray
@@ -152,6 +154,7 @@ class Scene:
     layers: tuple = ()
     corner_colour: np.ndarray | None = None
     face_painted: np.ndarray | None = None
+    object_names: tuple = ()
 
     @property
     def face_count(self) -> int:
@@ -196,6 +199,29 @@ class CheckedScene:
     def skipped_faces(self) -> int:
         return int((~self.usable).sum())
 
+    def skipped_warning(self) -> str | None:
+        """One line for the user about the faces skipped, naming their objects, or None."""
+        count = self.skipped_faces
+        if count == 0:
+            return None
+        faces = f"{count} face of zero area was" if count == 1 else f"{count} faces of zero area were"
+        fix = "their corners lie on a line or a point; Mesh > Clean Up > Degenerate Dissolve removes them"
+        owner = self.scene.object_id
+        if owner is None:
+            return f"{faces} skipped: {fix}"
+        ids = np.unique(owner[~self.usable])
+        names = self.scene.object_names
+        if len(names) <= ids.max():                # no names to give: how many objects
+            return f"{faces} skipped (in {len(ids)} object{'s' if len(ids) > 1 else ''}): {fix}"
+        named = sorted(names[i] for i in ids)
+        more = len(named) - SKIPPED_NAMED
+        listed = ", ".join(named[:SKIPPED_NAMED]) + (f" and {more} more" if more > 0 else "")
+        return f"{faces} skipped ({listed}): {fix}"
+
+
+# Objects named in the skipped-faces warning; the rest are counted.
+SKIPPED_NAMED = 3
+
 
 def check(scene: Scene) -> CheckedScene:
     """Validate a scene at the engine's entry point; raise SceneError saying how to fix it."""
@@ -238,12 +264,10 @@ def check(scene: Scene) -> CheckedScene:
     if len(lamps) and not (np.isfinite(lamps.position).all() and np.isfinite(lamps.power).all()
                            and (lamps.power >= 0).all()):
         raise SceneError("a lamp has a non-finite position or a negative power: fix the light")
-    area_vectors = newell_normals(v, starts, corners)
-    areas = np.linalg.norm(area_vectors, axis=1)
+    normals, areas = _face_normals(v, starts, corners)
     extent = float(np.ptp(v, axis=0).max()) if len(v) else 0.0
     usable = (areas > 1e-12 * max(extent, 1e-9) ** 2) & (np.diff(starts) >= 3)
-    normals = np.zeros_like(area_vectors)
-    normals[usable] = area_vectors[usable] / areas[usable, None]
+    normals[~usable] = 0.0
     lit = (scene.emission[usable].max(initial=0.0) > 0 or len(lamps) and lamps.power.max() > 0
            or len(scene.area_emitters) and scene.area_emitters.radiance.max() > 0
            or np.max(scene.sky) > 0)
@@ -253,6 +277,28 @@ def check(scene: Scene) -> CheckedScene:
         raise SceneError("nothing lights the scene: give a material emission, "
                          "add a light, or set a world colour")
     return CheckedScene(scene, usable, normals, np.where(usable, areas, 0.0))
+
+
+def _face_normals(v: np.ndarray, starts: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (f, 3) and areas (f,) of faces as Blender renders them.
+
+    Newell's normal and area, but a tangled face (a bow-tie quad, whose Newell area is 0
+    when its halves are equal; see ``polygons.tangled_faces``) faces its largest triangle,
+    and a face cut into triangles one by one (tangled or concave) has their summed area,
+    which a self-intersecting outline's exceeds its Newell area by its crossed part.
+    """
+    area_vectors = newell_normals(v, starts, corners)
+    areas = np.linalg.norm(area_vectors, axis=1)
+    normals = area_vectors / np.where(areas > 0, areas, 1)[:, None]
+    tangled = np.flatnonzero(tangled_faces(v, starts, corners))
+    normals[tangled] = tangled_normals(v, starts, corners, tangled)
+    clipped = (np.diff(starts) >= 4) & ~convex_faces(v, starts, corners, normals) & (areas > 0)
+    clipped[tangled] = True
+    if clipped.any():
+        triangles, face = triangulate(v, starts, corners, np.where(clipped[:, None], normals, 0.0))
+        pieces = np.linalg.norm(triangle_vectors(v, corners, triangles), axis=1)
+        areas[clipped] = np.bincount(face, pieces, minlength=len(areas))[clipped]
+    return normals, areas
 
 
 def _check_range(name: str, values: np.ndarray, low: float, high: float, fix: str,

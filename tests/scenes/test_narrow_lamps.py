@@ -1,5 +1,5 @@
-"""Light that must not vanish: narrow spots over coarse patches, baked by
-``python -m goral bake`` from .blend files made with bpy."""
+"""Light that must not vanish: narrow spots over coarse patches, and bow-tie quads,
+baked by ``python -m goral bake`` from .blend files made with bpy."""
 
 from __future__ import annotations
 
@@ -47,3 +47,26 @@ def test_a_narrow_spot_lights_the_floor_at_draft_quality(tmp_path, degrees):
     assert floor["area_m2"] == pytest.approx(36.0)
     assert floor["mean_radiance"] == pytest.approx([expected] * 3, rel=0.03)
 
+
+def test_a_bow_tie_quad_bakes_as_the_triangles_blender_renders(tmp_path):
+    # A flat bow-tie (edges 1-2 and 3-0 cross; Newell's area is 0) under a uniform sky:
+    # each of the two triangles Blender renders it as sees only sky, L = ρ·L_sky. Beside it
+    # a quad with its corners on a line, skipped, and said so once.
+    scene = blends.empty_scene()
+    bow = blends.mesh_object(scene, "Bow", [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0)], [(0, 1, 2, 3)],
+                             blends.material("Bow", base=(0.6,) * 3))
+    blends.mesh_object(scene, "Rail", [(0, 0, 1), (1, 0, 1), (2, 0, 1), (3, 0, 1)], [(0, 1, 2, 3)])
+    blends.world(scene, (1.0, 1.0, 1.0), 0.7)
+    bow.data.calc_loop_triangles()
+    rendered = sum(triangle.area for triangle in bow.data.loop_triangles)
+    assert bow.data.polygons[0].area == pytest.approx(0.0, abs=1e-9) and rendered == pytest.approx(1.0)
+    source = blends.save(tmp_path / "bow.blend")
+    done = blends.bake(source, "--patch-size", "0.25", "--report", tmp_path / "r.json", "--no-cache")
+    assert done.returncode == 0, done.stderr
+    report = blends.report(tmp_path / "r.json")
+    assert report["objects"]["Bow"]["area_m2"] == pytest.approx(rendered)
+    assert report["objects"]["Bow"]["mean_radiance"] == pytest.approx([0.6 * 0.7] * 3, rel=1e-6)
+    assert report["skipped_faces"] == 1
+    assert done.stderr.count("1 face of zero area was skipped") == 1         # the rail
+    colours = blends.corner_colours(tmp_path / "bow_baked.blend", "Bow")
+    np.testing.assert_allclose(colours, 0.6 * 0.7, rtol=1e-5)
