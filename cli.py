@@ -11,7 +11,7 @@ from importlib import metadata
 
 from . import __version__
 from .core.errors import FarmError, GoralError
-from .progress import ProgressPrinter
+from .progress import ProgressPrinter, say
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -200,7 +200,8 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     cache.add_argument("--no-cache", action="store_true", help="neither read nor write cached form factors")
     farm = parser.add_argument_group("farm")
     farm.add_argument("--scheduler", metavar="ADDRESS",
-                      help="bake on a farm: tcp://host:port or tls://host:port (default: a local farm)")
+                      help="bake on a farm: tls://HOST:PORT with --tls-dir, or tcp://HOST:PORT with HOST on "
+                      "this machine (a bare HOST:PORT is tcp://, as in Dask) (default: a local farm)")
     farm.add_argument("--workers", type=int, metavar="N",
                       help="size of the local farm (default: one worker per core; 0 runs jobs in this process)")
     farm.add_argument("--tls-dir", type=Path, metavar="DIR", help="client certificates from 'goral farm-certs DIR'")
@@ -218,7 +219,10 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_bake(args: argparse.Namespace) -> int:
-    from .addon.headless import BakeOptions, bake_file
+    from .progress import quiet_stdout
+
+    with quiet_stdout(args.quiet):              # bpy's import prints "Using config from OCIO: …" when $OCIO is set
+        from .addon.headless import BakeOptions, bake_file
     from .farm.services import keep_freed_memory
 
     keep_freed_memory()  # this process does the in-process stages
@@ -245,6 +249,7 @@ def _run_bake(args: argparse.Namespace) -> int:
     if args.frame is not None and abs(args.frame) > MAX_FRAME:
         raise GoralError(f"--frame must be between -{MAX_FRAME} and {MAX_FRAME} (Blender's frame range), "
                          f"got {args.frame}")
+    args.scheduler = _bake_scheduler(args.scheduler, args.tls_dir)
     options = BakeOptions(input=args.scene, output=args.output, renders=args.render,
                           resolution=args.resolution, quality=args.quality, patch_size=args.patch_size,
                           aa=args.aa, method=args.method, rays=args.rays, gather_rays=args.gather_rays,
@@ -253,13 +258,27 @@ def _run_bake(args: argparse.Namespace) -> int:
                           solver=args.solver, seed=args.seed,
                           frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report,
                           bake_copies=args.bake_copies, scheduler=args.scheduler, workers=args.workers,
-                          tls_dir=args.tls_dir, timeout=args.timeout, on_farm_loss=args.on_farm_loss)
+                          tls_dir=args.tls_dir, timeout=args.timeout, on_farm_loss=args.on_farm_loss,
+                          quiet=args.quiet)
     progress = ProgressPrinter(quiet=args.quiet)
-    report = bake_file(options, progress=progress, warn=lambda m: print(f"goral: warning: {m}", file=sys.stderr))
+    report = bake_file(options, progress=progress, warn=progress.warn)
     progress.note(f"baked {report['patches']} patches ({report['method']}), {report['rays']} rays; form-factor cache "
                   f"{report['form_factor_cache']}; solve {report['solver']['method']} residual "
                   f"{report['solver']['residual']:.1e}")
     return EXIT_OK
+
+
+def _bake_scheduler(address: str | None, tls_dir) -> str | None:
+    """The farm a bake was pointed at, checked before the .blend is opened (farm/addresses.py)."""
+    from .farm.addresses import check_scheduler
+
+    if address is None:
+        if tls_dir is not None:
+            raise GoralError(f"--tls-dir {tls_dir} is for a remote farm's certificates, and no --scheduler "
+                             "was given: add --scheduler tls://HOST:PORT, or drop --tls-dir (a local farm "
+                             "makes its own)")
+        return None
+    return str(check_scheduler(address, tls_dir))
 
 
 def _cache_arguments(parser: argparse.ArgumentParser) -> None:
@@ -477,14 +496,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.run(args)
     except FarmError as error:
-        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        say(f"{parser.prog}: error: {error}")
         return EXIT_FARM
     except GoralError as error:
-        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        say(f"{parser.prog}: error: {error}")
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"{parser.prog}: error: interrupted", file=sys.stderr)
+        say(f"{parser.prog}: error: interrupted")
         return EXIT_INTERRUPTED
     except Terminated:
-        print(f"{parser.prog}: error: terminated (SIGTERM); nothing was written", file=sys.stderr)
+        say(f"{parser.prog}: error: terminated (SIGTERM); nothing was written")
         return EXIT_TERMINATED

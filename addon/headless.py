@@ -16,6 +16,7 @@ import bpy
 import numpy as np
 
 from .. import __version__
+from ..progress import quiet_stdout
 from ..core import bake as core_bake
 from ..core import images, render
 from ..core.cache import FormFactorCache
@@ -72,6 +73,7 @@ class BakeOptions:
     timeout: float = 60.0
     worker_memory: str = "4GiB"                    # per worker of a local farm
     on_farm_loss: str = "local"                    # finish here when the farm is lost, or "fail"
+    quiet: bool = False                            # Blender's own lines on stdout kept out too
 
 
 def check_paths(options: BakeOptions) -> Path:
@@ -129,7 +131,8 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     """Bake one .blend headlessly; returns the report (also written with --report)."""
     output = check_paths(options)
     clock = time.perf_counter()
-    open_blend(options.input)
+    with quiet_stdout(options.quiet):    # Blender's "Read blend: …"
+        open_blend(options.input)
     scene = bpy.context.scene
     if options.frame is not None:
         scene.frame_set(options.frame)
@@ -269,7 +272,8 @@ def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report
         temporary = stage(output)
         temporary.unlink()                                    # Blender backs up a file it overwrites
         bpy.context.preferences.filepaths.save_version = 0    # and would leave .blend1 copies
-        bpy.ops.wm.save_as_mainfile(filepath=str(temporary), copy=True, compress=True)
+        with quiet_stdout(options.quiet):    # Blender's "Info: Saved copy as …"
+            bpy.ops.wm.save_as_mainfile(filepath=str(temporary), copy=True, compress=True)
         if options.report:
             stage(options.report).write_text(json.dumps(report, indent=2) + "\n")
         move_into_place(staged)

@@ -5,9 +5,7 @@ workers."""
 from __future__ import annotations
 
 import contextlib
-import ipaddress
 import sys
-import urllib.parse
 from pathlib import Path
 
 import bpy
@@ -90,15 +88,18 @@ def farm_options(context=None) -> dict:
         check_bundled_farm()
         return {"workers": prefs.local_workers or usable_cores(), "scheduler": None, "tls_dir": None,
                 "worker_memory": f"{prefs.worker_memory:g}GiB"}
+    from ..farm.addresses import PREFERENCES, check_scheduler, parse_scheduler
+
     address = prefs.scheduler.strip()
     if not address:
         raise GoralError("Remote Farm is chosen but no scheduler is set: enter its address in "
                          "Preferences → Add-ons → Goral, or choose In Blender")
-    if not _loopback(address) and not bpy.app.online_access:
+    if not parse_scheduler(address, PREFERENCES).loopback and not bpy.app.online_access:
         raise GoralError(f"the farm at {address} is on the network, and Blender's online access is off: "
                          "allow it in Preferences → System → Network, or use a farm on this computer")
     check_bundled_farm()
     tls = Path(bpy.path.abspath(prefs.tls_dir)) if prefs.tls_dir else None
+    address = str(check_scheduler(address, tls, PREFERENCES))       # the command line's checks, in UI words
     return {"workers": None, "scheduler": address, "tls_dir": tls, "timeout": prefs.timeout}
 
 
@@ -130,16 +131,6 @@ def cache_options(context=None) -> dict:
         return {"folder": None, "limit_bytes": DEFAULT_LIMIT}
     folder = Path(bpy.path.abspath(prefs.cache_folder)) if prefs.cache_folder else None
     return {"folder": folder, "limit_bytes": int(prefs.cache_limit * 2 ** 30)}
-
-
-def _loopback(address: str) -> bool:
-    host = urllib.parse.urlsplit(address if "://" in address else f"tcp://{address}").hostname or ""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class GORAL_OT_test_farm(bpy.types.Operator):

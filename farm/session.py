@@ -72,6 +72,9 @@ def farm_runner(scheduler: str | None = None, workers: int | None = None, tls_di
 def _connect(address: str, tls_dir: Path | None, timeout: float):
     from distributed import Client
 
+    from .addresses import check_scheduler
+
+    address = str(check_scheduler(address, tls_dir))    # the command line and the add-on checked it first
     security = None
     if tls_dir is not None:
         from .security import security_for
