@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -19,15 +20,35 @@ EXIT_FARM = 3
 EXIT_INTERRUPTED = 130
 MAX_FRAME = 1_048_574           # Blender's MAXFRAME
 EXIT_TERMINATED = 143          # 128 + SIGTERM, as a shell reports a process it ended
+EXIT_HUNG_UP = 129             # 128 + SIGHUP
 
 
 class Terminated(BaseException):
-    """SIGTERM (a render manager or ``kill``): unwinds like Ctrl-C, so every farm process
-    and temporary file the bake made is gone before it exits."""
+    """SIGTERM (a render manager or ``kill``) or SIGHUP (its terminal or ssh session
+    closed): unwinds like Ctrl-C, so every farm process and temporary file the bake made
+    is gone before it exits."""
+
+    def __init__(self, signum: int = signal.SIGTERM):
+        super().__init__(signum)
+        self.signum = signum
+
+    def __str__(self) -> str:
+        return "hung up (SIGHUP)" if self.signum == getattr(signal, "SIGHUP", None) else "terminated (SIGTERM)"
+
+
+_stopping: list[int] = []      # the stop signals a bake received, the one it is unwinding for first
 
 
 def _terminate(signum, frame):
-    raise Terminated
+    """SIGINT, SIGTERM or SIGHUP during a bake: the first unwinds it; any later one, while
+    that clean-up runs, is noted and let go (a second Ctrl-C used to cut the clean-up
+    short and leave the farm's keys behind)."""
+    _stopping.append(signum)
+    if len(_stopping) > 1:
+        return
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise Terminated(signum)
 
 
 @dataclass(frozen=True)
@@ -226,11 +247,13 @@ def _run_bake(args: argparse.Namespace) -> int:
     from .farm.services import keep_freed_memory
 
     keep_freed_memory()  # this process does the in-process stages
-    import signal
     import threading
 
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)
+        _stopping.clear()
+        for name in ("SIGINT", "SIGTERM", "SIGHUP"):       # no SIGHUP on Windows
+            if hasattr(signal, name):
+                signal.signal(getattr(signal, name), _terminate)
     from .farm import session
 
     session.quiet_logs = not args.verbose
@@ -317,6 +340,9 @@ def _scheduler_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dashboard", action="store_true",
                         help="serve Dask's dashboard on 127.0.0.1:8787 (needs the bokeh extra)")
     parser.add_argument("--address-file", type=Path, help=argparse.SUPPRESS)
+    # A local farm's (farm/local.py): end when stdin does, then remove the farm's folder.
+    parser.add_argument("--lifeline", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--farm-folder", type=Path, help=argparse.SUPPRESS)
 
 
 def _run_scheduler(args: argparse.Namespace) -> int:
@@ -324,7 +350,8 @@ def _run_scheduler(args: argparse.Namespace) -> int:
 
     security = _farm_security("scheduler", args.tls_dir, listen=args.host)
     run_scheduler(args.host, args.port, security, args.dashboard, args.address_file,
-                  announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True))
+                  announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True),
+                  lifeline=args.lifeline, farm_folder=args.farm_folder)
     return EXIT_OK
 
 
@@ -352,6 +379,7 @@ def _worker_arguments(parser: argparse.ArgumentParser) -> None:
     jobqueue.add_argument("--tls-cert", type=Path, metavar="FILE")
     jobqueue.add_argument("--tls-key", type=Path, metavar="FILE")
     jobqueue.add_argument("--protocol", choices=("tcp", "tcp://", "tls", "tls://"), help=argparse.SUPPRESS)
+    parser.add_argument("--lifeline", action="store_true", help=argparse.SUPPRESS)  # a local farm's: end with stdin
 
 
 def _run_worker(args: argparse.Namespace) -> int:
@@ -362,7 +390,7 @@ def _run_worker(args: argparse.Namespace) -> int:
     try:
         run_worker(address, args.nthreads, args.memory_limit, _worker_security(args), args.name,
                    port=args.port, death_timeout=args.death_timeout, local_directory=args.local_directory,
-                   announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True))
+                   announce=lambda m: print(f"goral: {m}", file=sys.stderr, flush=True), lifeline=args.lifeline)
     except InsecureAddress as error:           # a set-up to correct (exit 2), not a farm failure
         raise GoralError(str(error)) from None
     return EXIT_OK
@@ -504,6 +532,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         say(f"{parser.prog}: error: interrupted")
         return EXIT_INTERRUPTED
-    except Terminated:
-        say(f"{parser.prog}: error: terminated (SIGTERM); nothing was written")
-        return EXIT_TERMINATED
+    except Terminated as stop:
+        say(f"{parser.prog}: error: {stop}; nothing was written")
+        return EXIT_HUNG_UP if stop.signum == getattr(signal, "SIGHUP", None) else EXIT_TERMINATED
+    finally:
+        _stopping.clear()           # an in-process caller's next Ctrl-C interrupts again

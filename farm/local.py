@@ -5,12 +5,20 @@ Workers are explicit ``python -m goral worker`` subprocesses connected over
 the main script, and a script that imports bpy fails in the child. Inside Blender the
 interpreter is Blender's bundled Python, which knows neither the installed extension
 nor the wheels it ships: ``child_environment`` hands them over.
+
+The farm ends with the process that started it, however that ends. Each child's stdin is
+a pipe only the owner holds, its lifeline (``--lifeline``, farm/services.py): when the
+owner is gone, SIGKILLed even, the pipe ends and the children close, the scheduler
+removing the farm's folder after them. A pipe works on every system and from any thread,
+where Linux's parent-death signal fires when the thread that started the child ends.
+Should the scheduler be killed with its owner, the next LocalFarm removes the folder.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -21,6 +29,7 @@ from ..core.errors import FarmError
 from .services import ONE_THREAD
 
 START_TIMEOUT = 60.0
+OWNER_FILE = "owner"        # "PID CREATE_TIME HOST" of the process whose farm it is
 
 
 class LocalFarm:
@@ -49,7 +58,9 @@ class LocalFarm:
         self.memory_limit = memory_limit
         self.python = python or _python()
         self.nthreads = nthreads
+        sweep_orphans()
         self.folder = Path(tempfile.mkdtemp(prefix="goral-farm-"))      # mode 0700
+        (self.folder / OWNER_FILE).write_text(_owner())
         self.tls_dir = (tls_dir or self.folder / "tls") if tls else None
         self.address: str | None = None
         self.processes: list[subprocess.Popen] = []
@@ -73,8 +84,8 @@ class LocalFarm:
             write_farm_certificates(self.tls_dir, hosts=("127.0.0.1", "localhost"), days=2)
         tls = [] if self.tls_dir is None else ["--tls-dir", str(self.tls_dir)]
         address_file = self.folder / "scheduler-address"
-        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file), *tls],
-                                          self.folder / "scheduler.log"))
+        self.processes.append(self._spawn(["scheduler", "--port", "0", "--address-file", str(address_file), *tls,
+                                           "--farm-folder", str(self.folder)], self.folder / "scheduler.log"))
         try:
             self.address = _wait_for_file(address_file, self.processes[0])
         except FarmError as error:
@@ -102,6 +113,21 @@ class LocalFarm:
                       set_as_default=False)
 
     def close(self) -> None:
+        """Stop the processes and remove the folder. An exception a signal raises meanwhile
+        (a second Ctrl-C) waits until both are done: the steps start again, the keys go."""
+        pending = None
+        while True:
+            try:
+                self._close()
+                break
+            except Exception:
+                raise
+            except BaseException as error:     # KeyboardInterrupt, SystemExit, the CLI's Terminated
+                pending = pending or error
+        if pending is not None:
+            raise pending
+
+    def _close(self) -> None:
         for process in reversed(self.processes):
             if process.poll() is None:
                 process.terminate()
@@ -112,6 +138,8 @@ class LocalFarm:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+        for process in self.processes:       # only now: a broken lifeline would remove the folder
+            process.stdin.close()
         self.processes.clear()
         if self.keep_logs:          # what the error named: the logs, and nothing else
             for path in self.folder.iterdir():
@@ -124,8 +152,8 @@ class LocalFarm:
         # Dask's scratch space (spilled data, locks) in the farm's folder: gone with it.
         environment = {**child_environment(), "DASK_TEMPORARY_DIRECTORY": str(self.folder / "scratch")}
         with open(log, "wb") as output:
-            return subprocess.Popen([self.python, "-m", "goral", *arguments], stdout=output,
-                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=environment)
+            return subprocess.Popen([self.python, "-m", "goral", *arguments, "--lifeline"], stdout=output,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.PIPE, env=environment)
 
 
 def child_environment() -> dict[str, str]:
@@ -144,6 +172,41 @@ def child_environment() -> dict[str, str]:
     if inherited:
         paths.append(inherited)
     return {**os.environ, **ONE_THREAD, "PYTHONPATH": os.pathsep.join(dict.fromkeys(paths))}
+
+
+def sweep_orphans(folder: Path | None = None) -> list[Path]:
+    """Remove the farm folders in ``folder`` (the temporary one) whose owner is dead; the
+    ones removed. A folder without an owner file (being made, or the logs a failed farm
+    kept), of another host (a shared /tmp) or of a live owner stays."""
+    removed = []
+    for path in Path(folder or tempfile.gettempdir()).glob("goral-farm-*"):
+        try:
+            pid, started, host = (path / OWNER_FILE).read_text().split()
+            if host == socket.gethostname() and not _alive(int(pid), float(started)):
+                shutil.rmtree(path, ignore_errors=True)
+                removed.append(path)
+        except (OSError, ValueError):          # another user's, or not a farm's: not ours to judge
+            continue
+    return removed
+
+
+def _owner() -> str:
+    import psutil
+
+    return f"{os.getpid()} {psutil.Process().create_time()!r} {socket.gethostname()}\n"
+
+
+def _alive(pid: int, started: float) -> bool:
+    """Whether process ``pid`` runs and is the one that started at ``started`` (a pid is reused)."""
+    import psutil
+
+    try:
+        process = psutil.Process(pid)
+        return process.status() != psutil.STATUS_ZOMBIE and abs(process.create_time() - started) < 1.0
+    except psutil.NoSuchProcess:
+        return False
+    except psutil.Error:                       # access denied: someone's, so alive
+        return True
 
 
 def _wait_for_file(path: Path, process: subprocess.Popen) -> str:

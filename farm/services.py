@@ -10,7 +10,11 @@ from __future__ import annotations
 import asyncio
 import ctypes
 import os
+import shutil
 import signal
+import sys
+import threading
+import time
 from pathlib import Path
 
 # Job code runs numpy and LAPACK; one BLAS thread per worker keeps results identical
@@ -32,15 +36,29 @@ QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.system-
 # than Dask's five minutes, and its jobs go to the others.
 SCHEDULER_CONFIG = {"distributed.scheduler.active-memory-manager.policies": [],
                     "distributed.scheduler.worker-ttl": WORKER_TTL, **QUIET}
+# A process of an on-demand farm (farm/local.py) reads its stdin, a pipe whose other end
+# only its owner holds: at its end the owner is gone, however it ended (SIGKILL, the OOM
+# killer), and the process closes. Past LIFELINE_GRACE it exits whatever it was doing;
+# its scheduler waits up to LIFELINE_DRAIN for the workers to leave before it closes and
+# removes the farm's folder, keys included, which nobody else would.
+LIFELINE_GRACE = 20.0
+LIFELINE_DRAIN = 5.0
 
 
 def run_scheduler(host: str = "127.0.0.1", port: int = 8786, security=None, dashboard: bool = False,
-                  address_file: Path | None = None, announce=print) -> None:
-    """Run a scheduler until interrupted; writes its address to ``address_file`` once listening."""
-    asyncio.run(_scheduler(host, port, security, dashboard, address_file, announce))
+                  address_file: Path | None = None, announce=print, lifeline: bool = False,
+                  farm_folder: Path | None = None) -> None:
+    """Run a scheduler until interrupted; writes its address to ``address_file`` once listening.
+
+    With ``lifeline`` it also ends when its stdin does, and then removes ``farm_folder``.
+    """
+    line = Lifeline() if lifeline else None     # from the start: an owner may die while this one starts
+    asyncio.run(_scheduler(host, port, security, dashboard, address_file, announce, line))
+    if line is not None and line.broken.is_set() and farm_folder is not None:
+        _remove_folder(Path(farm_folder))
 
 
-async def _scheduler(host, port, security, dashboard, address_file, announce):
+async def _scheduler(host, port, security, dashboard, address_file, announce, lifeline=None):
     import dask
     from distributed import Scheduler
 
@@ -55,7 +73,7 @@ async def _scheduler(host, port, security, dashboard, address_file, announce):
             announce(_dashboard_address(scheduler))
         if address_file is not None:
             _write_atomically(address_file, scheduler.address)
-        await _until_stopped(scheduler)
+        await _until_stopped(scheduler, lifeline, before_close=lambda: _workers_gone(scheduler))
 
 
 def keep_freed_memory() -> None:
@@ -77,8 +95,9 @@ def keep_freed_memory() -> None:
 
 def run_worker(scheduler_address: str, nthreads: int = 1, memory_limit: str | int = "4GiB",
                security=None, name: str | None = None, port: int = 0, death_timeout: float | None = None,
-               local_directory: Path | None = None, announce=print) -> None:
-    """Run one worker in this very process until the scheduler goes away or it is stopped.
+               local_directory: Path | None = None, announce=print, lifeline: bool = False) -> None:
+    """Run one worker in this very process until the scheduler goes away or it is stopped
+    (or, with ``lifeline``, its stdin ends).
 
     ``port`` 0 listens on any free port; a firewall between machines wants a fixed one.
     """
@@ -86,10 +105,11 @@ def run_worker(scheduler_address: str, nthreads: int = 1, memory_limit: str | in
     keep_freed_memory()
     options = {"port": port, "death_timeout": death_timeout,
                "local_directory": None if local_directory is None else str(local_directory)}
-    asyncio.run(_worker(scheduler_address, nthreads, memory_limit, security, name, options, announce))
+    line = Lifeline() if lifeline else None
+    asyncio.run(_worker(scheduler_address, nthreads, memory_limit, security, name, options, announce, line))
 
 
-async def _worker(scheduler_address, nthreads, memory_limit, security, name, options, announce):
+async def _worker(scheduler_address, nthreads, memory_limit, security, name, options, announce, lifeline=None):
     import dask
     from distributed import Worker
 
@@ -118,7 +138,7 @@ async def _worker(scheduler_address, nthreads, memory_limit, security, name, opt
                         "(--death-timeout): check the address, and that the scheduler runs") from None
     async with worker:
         announce(f"worker {worker.address} joined {scheduler_address}")
-        await _until_stopped(worker)
+        await _until_stopped(worker, lifeline)
 
 
 def _dashboard_address(scheduler) -> str:
@@ -131,8 +151,9 @@ def _dashboard_address(scheduler) -> str:
     return f"dashboard at http://127.0.0.1:{server.port}/status" if server else "no dashboard: it did not start"
 
 
-async def _until_stopped(server) -> None:
-    """Wait for the server to finish, or for SIGTERM/SIGINT, then close it cleanly."""
+async def _until_stopped(server, lifeline: Lifeline | None = None, before_close=None) -> None:
+    """Wait for the server to finish, for SIGTERM/SIGINT, or for the lifeline to break,
+    then close it cleanly (after ``before_close()`` when the lifeline broke)."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -140,12 +161,83 @@ async def _until_stopped(server) -> None:
             loop.add_signal_handler(signum, stop.set)
         except (NotImplementedError, RuntimeError):
             pass
+    if lifeline is not None:
+        lifeline.on_break(lambda: loop.call_soon_threadsafe(stop.set))
     finished = asyncio.ensure_future(server.finished())
     stopped = asyncio.ensure_future(stop.wait())
     await asyncio.wait({finished, stopped}, return_when=asyncio.FIRST_COMPLETED)
     stopped.cancel()
+    if lifeline is not None and lifeline.broken.is_set() and before_close is not None:
+        await before_close()
     if not finished.done():
         await server.close()
+
+
+class Lifeline:
+    """This process's stdin, watched from a thread of its own: ``broken`` once it ends; the
+    process exits LIFELINE_GRACE seconds later if it is still there, whatever it was doing
+    (starting up, say). A blocking read in a thread works on a pipe on every system (an
+    event loop's readers do not on Windows)."""
+
+    def __init__(self):
+        self.broken = threading.Event()
+        self._lock = threading.Lock()
+        self._callback = None
+        threading.Thread(target=self._watch, name="goral-lifeline", daemon=True).start()
+
+    def on_break(self, callback) -> None:
+        """Call ``callback`` (from the watching thread) when the lifeline breaks; now if it has."""
+        with self._lock:
+            self._callback = callback
+            broken = self.broken.is_set()
+        if broken:
+            _quietly(callback)
+
+    def _watch(self) -> None:
+        try:
+            while os.read(sys.stdin.fileno(), 512):
+                pass
+        except (OSError, ValueError, AttributeError):    # closed, or no stdin at all: broken too
+            pass
+        exit_anyway = threading.Timer(LIFELINE_GRACE, os._exit, (1,))
+        exit_anyway.daemon = True
+        exit_anyway.start()
+        with self._lock:
+            self.broken.set()
+            callback = self._callback
+        if callback is not None:
+            _quietly(callback)
+
+
+def _quietly(callback) -> None:
+    try:
+        callback()
+    except RuntimeError:            # the event loop has ended already: so has the server
+        pass
+
+
+async def _workers_gone(scheduler) -> None:
+    """Until no worker is left (they read their own lifelines), for LIFELINE_DRAIN seconds at most."""
+    deadline = time.monotonic() + LIFELINE_DRAIN
+    while scheduler.workers and time.monotonic() < deadline:
+        await asyncio.sleep(0.05)
+
+
+def _remove_folder(folder: Path) -> None:
+    """Remove a farm's folder whose owner is gone. Workers may still be finishing (their
+    logs, Dask's scratch space), so again until it stays gone, for LIFELINE_DRAIN seconds at
+    most; this process's own log is let go of first (Windows removes no open file)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+            os.dup2(devnull, stream.fileno())
+        except (OSError, ValueError, AttributeError):
+            pass
+    deadline = time.monotonic() + LIFELINE_DRAIN
+    while folder.exists() and time.monotonic() < deadline:
+        shutil.rmtree(folder, ignore_errors=True)
+        time.sleep(0.2)
 
 
 def _write_atomically(path: Path, text: str) -> None:
