@@ -98,11 +98,18 @@ def output_files(options: BakeOptions) -> list[Output]:
 
 
 def check_size(depsgraph, options: BakeOptions) -> None:
-    """Refuse, before the export, a scene whose meshes' faces alone are more patches than
-    the memory budget allows (a patch is never coarser than a face): counting them costs
-    nothing, exporting ten million of them costs gigabytes."""
+    """Refuse, before the export, a bake that cannot fit the memory budget: first from the
+    meshes' faces alone (a patch is never coarser than a face; counting them costs
+    nothing, exporting ten million of them costs gigabytes), then from the patches the
+    faces are cut into at the patch size (the pre-flight's count), refined up to the
+    element budget, with the camera render and its outputs on top. The add-on's Bake
+    calls it too (job.prepare)."""
+    import math
+
     from ..core import methods
+    from ..core.render import RenderSize
     from .lights import hidden_from_render
+    from .preflight import face_sizes
 
     faces = sum(len(instance.object.data.polygons) for instance in depsgraph.object_instances
                 if instance.object.type == "MESH" and not hidden_from_render(instance))
@@ -113,6 +120,27 @@ def check_size(depsgraph, options: BakeOptions) -> None:
         methods.plan(options.method, max(faces, 1), settings, options.memory_budget, gather, options.solver)
     except SceneError as error:
         raise SceneError(f"the scene has {faces:,} faces, each at least one patch: {error}") from None
+    scene = depsgraph.scene
+    unit = scene.unit_settings.scale_length
+    sizes = face_sizes(depsgraph)
+    metres = (options.patch_size if options.patch_size is not None
+              else sizes.patch_size(None, preset) * unit)
+    if not (math.isfinite(metres) and metres > 0):
+        return                                         # coordinates not finite: the export names them
+
+    def count_at(size: float) -> float:                # patches at a patch size in metres
+        return sizes.count(size / unit)
+
+    render = None
+    if options.renders:
+        percent = scene.render.resolution_percentage / 100
+        width, height = options.resolution or (max(1, int(scene.render.resolution_x * percent)),
+                                               max(1, int(scene.render.resolution_y * percent)))
+        render = RenderSize(width, height, options.aa or preset["aa"],
+                            png=any(path.suffix.lower() == ".png" for path in options.renders))
+    methods.plan(options.method, max(count_at(metres), 1), settings, options.memory_budget, gather, options.solver,
+                 refine_passes=preset["refine"] if options.refine is None else options.refine,
+                 element_budget=options.element_budget, render=render, count_at=count_at, patch_size=metres)
 
 
 def open_blend(path: Path) -> None:

@@ -13,7 +13,8 @@ import numpy as np
 from ..core import methods
 from ..core.errors import SceneError
 from ..core.formfactors import FormFactorSettings
-from ..core.patches import cuts
+from ..core.patches import count
+from .export import MAX_FACE_CORNERS
 from .headless import QUALITY
 from .lights import hidden_from_render
 
@@ -86,14 +87,18 @@ def _look(scene, depsgraph) -> Preflight:
     if not _lit(scene, rendered):
         problems.append(("ERROR", "nothing lights the scene: add a light, an emissive material or a "
                                   "world colour"))
-    patches = _patches(scene, depsgraph)
     preset = QUALITY[scene.goral.quality.lower()]
+    sizes = face_sizes(depsgraph)
+    patch = sizes.patch_size(scene.goral.patch_size or None, preset)
+    counted = sizes.count(patch)
+    patches = int(min(counted, 2**62))
     settings = FormFactorSettings(samples=preset["samples"], rays=preset["rays"])
     try:
-        plan = methods.plan("auto", max(patches, 1), settings, gather_rays=preset["gather"])
+        plan = methods.plan("auto", max(counted, 1), settings, gather_rays=preset["gather"],
+                            refine_passes=preset["refine"], count_at=sizes.count, patch_size=patch)
         memory, method = plan.bytes, plan.method
     except SceneError as error:
-        memory, method = methods.estimate("sparse", patches, settings, preset["gather"]), "sparse"
+        memory, method = methods.estimate("sparse", counted, settings, preset["gather"]), "sparse"
         problems.append(("ERROR", f"{error} (raise Patch Size or lower the Quality)"))
     from ..core.bake import usable_cores
 
@@ -102,12 +107,41 @@ def _look(scene, depsgraph) -> Preflight:
     return Preflight(patches, memory, method, seconds, tuple(problems))
 
 
-def _patches(scene, depsgraph) -> int:
-    """Patches the bake would start from: every rendered object and instance, modifiers
-    applied, each face cut as core/patches.subdivide cuts it (a quad into a grid of
-    ceil(side / patch size) per side, any other face into triangles of k² pieces each,
-    k = ceil(longest edge / patch size)); on both sides unless Backface Culling is on. The
-    cuts along contacts (core/contacts.py) come on top and are not counted."""
+@dataclass(frozen=True)
+class FaceSizes:
+    """The sizes the bake cuts faces by, of every rendered object and instance, modifiers
+    applied (the count before the export, shared by the pre-flight and the bake's
+    check_size).
+
+    groups : ((along, across, longest), scale, sides, instances) per mesh, scale and
+        sides: a mesh's quads' longer pairs of opposite sides and its other faces'
+        triangles' longest edges, in its own space; the cube root of its instances'
+        matrix determinant (exact for a uniform scale); 2 for two-sided, 1 with Backface
+        Culling on; how many instances share them
+    diagonal : the scene's bounding-box diagonal (what a quality's patch size is a share of)
+    """
+
+    groups: tuple
+    diagonal: float
+
+    def patch_size(self, asked: float | None, preset: dict) -> float:
+        """The patch size a bake uses: ``asked`` (scene units), else the preset's share of
+        the diagonal."""
+        return asked if asked else self.diagonal * preset["patch_fraction"]
+
+    def count(self, patch_size: float) -> float:
+        """Patches the bake starts from at ``patch_size``: each face cut as
+        core/patches.subdivide cuts it (a quad into a grid of ceil(side / patch size) per
+        side, any other face into triangles of k² pieces each, k = ceil(longest edge /
+        patch size)), on its sides. The cuts along contacts (core/contacts.py) come on top
+        and are not counted. A float: a count past int64 is still one to refuse."""
+        patch_size = max(patch_size, 1e-300)
+        return sum(instances * count(scale * along, scale * across, scale * longest, patch_size, sides, sides)
+                   for (along, across, longest), scale, sides, instances in self.groups)
+
+
+def face_sizes(depsgraph) -> FaceSizes:
+    """The face sizes of everything a bake of ``depsgraph`` would export, read in bulk."""
     groups: dict = {}                          # (mesh, scale, sides): [its face sizes, instances]
     sizes_of: dict = {}                        # a mesh's face sizes, measured once however often instanced
     boxes = []
@@ -124,18 +158,9 @@ def _patches(scene, depsgraph) -> int:
         scale = round(abs(float(np.linalg.det(matrix[:3, :3]))) ** (1 / 3), 4)
         key = (id(sizes), scale, 1 if culled and all(culled) else 2)
         groups.setdefault(key, [sizes, 0])[1] += 1
-    if not boxes:
-        return 0
-    if scene.goral.patch_size > 0:
-        patch = scene.goral.patch_size
-    else:
-        extent = np.ptp(np.concatenate(boxes), axis=0)
-        patch = float(np.linalg.norm(extent)) * QUALITY[scene.goral.quality.lower()]["patch_fraction"]
-    total = 0
-    for (_, scale, sides), (sizes, count) in groups.items():
-        along, across, longest = (cuts(scale * length, max(patch, 1e-12)) for length in sizes)
-        total += count * sides * int((along * across).sum() + (longest ** 2).sum())
-    return total
+    diagonal = float(np.linalg.norm(np.ptp(np.concatenate(boxes), axis=0))) if boxes else 0.0
+    return FaceSizes(tuple((sizes, scale, sides, instances)
+                           for (_, scale, sides), (sizes, instances) in groups.items()), diagonal)
 
 
 def _face_sizes(obj, sizes_of: dict) -> tuple[tuple, np.ndarray]:
@@ -155,6 +180,8 @@ def _face_sizes(obj, sizes_of: dict) -> tuple[tuple, np.ndarray]:
 
 
 def _sizes_of(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(along, across, longest) of a mesh. Faces the export refuses (past its corners a
+    face, or with coordinates not finite) count as one patch: the export names them."""
     co = np.empty(len(mesh.vertices) * 3)
     mesh.vertices.foreach_get("co", co)
     loops = np.empty(len(mesh.loops), np.int64)
@@ -167,14 +194,14 @@ def _sizes_of(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     q = corner[quad]
     side = lambda a, b: np.linalg.norm(q[:, a] - q[:, b], axis=1)  # noqa: E731
     along, across = np.maximum(side(1, 0), side(2, 3)), np.maximum(side(3, 0), side(2, 1))
-    others = np.flatnonzero((totals != 4) & (totals >= 3))
-    count = totals[others] - 2                           # a k-gon's fan has k − 2 triangles
-    fans = np.repeat(others, count)
-    step = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)   # 0 … k − 3 in each
+    others = np.flatnonzero((totals != 4) & (totals >= 3) & (totals <= MAX_FACE_CORNERS))
+    fan = totals[others] - 2                             # a k-gon's fan has k − 2 triangles
+    fans = np.repeat(others, fan)
+    step = np.arange(fan.sum()) - np.repeat(np.cumsum(fan) - fan, fan)   # 0 … k − 3 in each
     first, b, c = corner[starts[fans]], corner[starts[fans] + 1 + step], corner[starts[fans] + 2 + step]
     longest = np.maximum.reduce([np.linalg.norm(b - first, axis=1), np.linalg.norm(c - b, axis=1),
                                  np.linalg.norm(first - c, axis=1)])
-    return along, across, longest
+    return tuple(np.nan_to_num(lengths, nan=0.0, posinf=0.0) for lengths in (along, across, longest))
 
 
 

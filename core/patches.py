@@ -191,12 +191,15 @@ def _map_square(c: np.ndarray, is_triangle: np.ndarray, uv: np.ndarray) -> np.nd
     return np.where(is_triangle[:, None], tri, quad)
 
 
-def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
+def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = None) -> Patches:
     """Cut every usable face into patches whose edges are at most about ``patch_size``.
 
     Convex quads become grids of quads, everything else triangles split k×k; patches are
     then cut along the outlines of faces resting on or hanging just off them
     (core/contacts.py); two-sided faces get a back twin for every patch.
+
+    Patches that could not fit in ``budget`` bytes (None: the memory free now) are counted
+    first and refused (:func:`check_count`), before any array of them is made.
     """
     if not np.isfinite(patch_size) or patch_size <= 0:
         raise SceneError(f"patch size must be a positive length in metres, got {patch_size}")
@@ -218,6 +221,12 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
     xyz = quads[..., :3]
     along = np.maximum(_length(xyz[:, 1] - xyz[:, 0]), _length(xyz[:, 2] - xyz[:, 3]))
     across = np.maximum(_length(xyz[:, 3] - xyz[:, 0]), _length(xyz[:, 2] - xyz[:, 1]))
+    tri_corner, tri_face = triangulate(v, starts, corners, np.where(other[:, None], checked.normals, 0))
+    tris = points[tri_corner]
+    longest = _length(tris[..., :3] - tris[:, [1, 2, 0], :3]).max(axis=1)
+    sides = np.where(scene.two_sided, 2.0, 1.0)
+    check_count(lambda size: count(along, across, longest, size, sides[quad_faces], sides[tri_face]),
+                patch_size, len(quad_faces) + len(np.unique(tri_face)), budget)
     m = cuts(along, patch_size)
     n = cuts(across, patch_size)
     for mm, nn in set(zip(m.tolist(), n.tolist())):
@@ -228,10 +237,7 @@ def subdivide(checked: CheckedScene, patch_size: float) -> Patches:
         piece_face.append(np.repeat(quad_faces[chosen], mm * nn))
         piece_tri.append(np.zeros(chosen.sum() * mm * nn, bool))
 
-    tri_corner, tri_face = triangulate(v, starts, corners, np.where(other[:, None], checked.normals, 0))
     if len(tri_corner):
-        tris = points[tri_corner]
-        longest = _length(tris[..., :3] - tris[:, [1, 2, 0], :3]).max(axis=1)
         k = cuts(longest, patch_size)
         for kk in np.unique(k):
             chosen = k == kk
@@ -374,6 +380,46 @@ def _patch_area_vectors(corners: np.ndarray) -> np.ndarray:
 
 def _length(x: np.ndarray) -> np.ndarray:
     return np.linalg.norm(x, axis=-1)
+
+
+def count(along: np.ndarray, across: np.ndarray, longest: np.ndarray, patch_size: float,
+          quad_sides: np.ndarray | float = 1.0, triangle_sides: np.ndarray | float = 1.0) -> float:
+    """Patches that quads of sides ``along`` × ``across`` and triangles of longest edge
+    ``longest`` are cut into at ``patch_size``, each times its sides (2 for two-sided): the
+    count of :func:`subdivide` before contacts cut more, in floating point, so a count no
+    int64 holds is still a number to refuse. The add-on's pre-flight counts with it too."""
+    def pieces(length):
+        return np.maximum(1.0, np.ceil(np.asarray(length, float) / patch_size - 1e-9))
+
+    with np.errstate(over="ignore"):                      # too many is inf: refused all the same
+        return float((pieces(along) * pieces(across) * quad_sides).sum()
+                     + (pieces(longest) ** 2 * triangle_sides).sum())
+
+
+def check_count(count_at, patch_size: float, faces: int, budget: int | None = None) -> None:
+    """Refuse patches that could not fit: ``count_at(size)`` patches at a patch size
+    against ``budget`` bytes (None: all the memory free now; the bake's plan holds it to
+    its memory budget once they are made), from arithmetic alone, so a face cut into 10¹²
+    patches is a message, not an allocation. Raises SceneError naming the fix."""
+    from . import methods               # here: methods imports this module (through geometry)
+
+    if budget is None:
+        import psutil
+
+        budget, whose, more = psutil.virtual_memory().available, "the memory free now", "free memory"
+    else:
+        whose, more = "the memory budget", "raise the memory budget"
+    patches = count_at(patch_size)
+    needed = methods.least_bytes(patches)
+    if needed <= budget:
+        return
+    least = methods.least_patch_size(count_at, lambda n: methods.least_bytes(n) <= budget, patch_size)
+    fix = (f"even one patch a face is more: {more}, or bake fewer faces" if least is None
+           else f"raise the patch size to at least {least:g}, or {more}")
+    raise SceneError(f"patch size {patch_size:g} cuts the {faces:,} face{'s' if faces != 1 else ''} into "
+                     f"{methods.count_text(patches)} "
+                     f"patches, which need at least {methods.size_text(needed)}, more than {whose} "
+                     f"({methods.size_text(budget)}): {fix}")
 
 
 def cuts(length: np.ndarray, patch_size: float) -> np.ndarray:

@@ -3,7 +3,8 @@ the albedo at each hit, so image textures stay sharp, plus emission."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -23,6 +24,62 @@ def tiles(camera: Camera, size: int = TILE) -> list[tuple[int, int, int, int]]:
     return [(x, y, min(x + size, camera.resolution_x), min(y + size, camera.resolution_y))
             for y in range(0, camera.resolution_y, size)
             for x in range(0, camera.resolution_x, size)]
+
+
+# What a render holds, by tracemalloc of tests/core/test_memory.py (the Cornell box with a
+# lamp, 2 threads): the tiles' float32 RGB until they are assembled and the assembled
+# image, 12 bytes a pixel each; and for each tile in flight, per camera sample, its raster
+# points, rays, hits, corner weights and nodes and shading temporaries: 330-360 bytes
+# interpolated, 1310-1510 lit per sample (PixelDirect: shadow rays, one light at a time).
+IMAGE_PIXEL_BYTES = 12
+RENDER_PIXEL_BYTES = 2 * IMAGE_PIXEL_BYTES
+SAMPLE_BYTES = 400
+DIRECT_SAMPLE_BYTES = 1800
+# Writing a PNG holds, besides the image, the exposure-scaled copy, OpenImageIO's buffers
+# of the view transform, the display values and the 8-bit codes' temporaries: the
+# process grew by 48 bytes a pixel writing a 2048² image (36 of them numpy's); an EXR
+# is written from the image itself.
+PNG_PIXEL_BYTES = 48
+
+
+@dataclass(frozen=True)
+class RenderSize:
+    """A camera render to plan for: pixels, samples per pixel side (aa), whether a PNG is written."""
+
+    width: int
+    height: int
+    aa: int
+    png: bool = False
+
+    def bytes(self, threads: int | None = None, direct: bool = True) -> int:
+        """Peak bytes of :func:`render` with ``threads`` tiles at once (this process's
+        usable cores by default) and the image's output, samples lit per sample or not."""
+        from .bake import usable_cores
+
+        pixels = self.width * self.height
+        tile_samples = min(TILE, self.width) * min(TILE, self.height) * self.aa ** 2
+        count = math.ceil(self.width / TILE) * math.ceil(self.height / TILE)
+        in_flight = min(threads or usable_cores(), count) * tile_samples * (
+            DIRECT_SAMPLE_BYTES if direct else SAMPLE_BYTES)
+        written = (IMAGE_PIXEL_BYTES + (PNG_PIXEL_BYTES if self.png else 0)) * pixels
+        return max(RENDER_PIXEL_BYTES * pixels + in_flight, written)
+
+    def largest_fitting(self, room: int, threads: int | None = None) -> tuple[int, int] | None:
+        """The largest (width, height) of this shape whose render takes at most ``room``
+        bytes, or None when not even one pixel does."""
+        def size(width: int) -> tuple[int, int]:
+            return width, max(1, round(width * self.height / self.width))
+
+        def fits(width: int) -> bool:
+            return replace(self, width=width, height=size(width)[1]).bytes(threads) <= room
+
+        if not fits(1):
+            return None
+        low, high = 1, self.width
+        while low < high:                    # the widest that fits
+            middle = (low + high + 1) // 2
+            low, high = (middle, high) if fits(middle) else (low, middle - 1)
+        return size(low)
 
 
 # A patch whose corners' lamp light differs by more than this share of its mean (a
