@@ -231,6 +231,10 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
                            "in this process (local, the default; same result) or stop with exit 3 (fail)")
     farm.add_argument("--timeout", type=float, default=60.0, metavar="SECONDS",
                       help="give up (exit 3) when no worker answers for this long (default: %(default)s)")
+    parser.add_argument("--enable-autoexec", action="store_true",
+                        help="run the scene's Python drivers and scripts, as 'blender --enable-autoexec' does: "
+                        "only for files you trust (default: off, and drivers that need Python keep their saved "
+                        "values, with a warning)")
     parser.add_argument("--bake-copies", action="store_true",
                         help="instead of colouring the original meshes, write the baked geometry at full "
                         "detail into a 'Goral Baked' collection and hide the originals from render")
@@ -280,7 +284,8 @@ def _run_bake(args: argparse.Namespace) -> int:
                           element_budget=args.element_budget, form_factors=args.form_factors,
                           solver=args.solver, seed=args.seed,
                           frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report,
-                          bake_copies=args.bake_copies, scheduler=args.scheduler, workers=args.workers,
+                          bake_copies=args.bake_copies, autoexec=args.enable_autoexec, scheduler=args.scheduler,
+                          workers=args.workers,
                           tls_dir=args.tls_dir, timeout=args.timeout, on_farm_loss=args.on_farm_loss,
                           quiet=args.quiet)
     progress = ProgressPrinter(quiet=args.quiet)

@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import bpy
 import numpy as np
 
 from ..core import images
-from ..core.errors import SceneError
+from ..core.errors import SceneError, name_list
 from ..core.scene import Scene
 from . import cycles_colours
+from .evaluation import as_rendered
 from .lights import export_lights, export_sky, hidden_from_render
 from .materials import MaterialReader, image_pixels
+from .missing import check_libraries, drivers_not_run, drivers_warning
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 
@@ -54,8 +56,47 @@ class Export:
     warnings: list[str] = field(default_factory=list)
 
 
-def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Export:
-    """Everything a bake needs from Blender, with every corner mapped back to its loop."""
+def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph | None = None) -> Export:
+    """Everything a bake needs from Blender, with every corner mapped back to its loop:
+    the scene as its render evaluates it (``evaluation.as_rendered``), or as ``depsgraph``
+    evaluates it when one is given."""
+    if depsgraph is None:
+        return as_rendered(scene, lambda evaluated: read_scene(scene, evaluated)).finish()
+    return read_scene(scene, depsgraph).finish()
+
+
+@dataclass
+class Reading:
+    """A scene read from its depsgraph, before Cycles evaluates the node set-ups Goral
+    does not read itself (which needs a render of its own, so comes after the reading)."""
+
+    parts: list
+    objects: list[ExportedObject]
+    lamps: object
+    emitters: object
+    sky: np.ndarray
+    textures: list
+    layers: tuple
+    sampling: list
+    pending: list
+    warnings: list[str]
+
+    def finish(self) -> Export:
+        try:
+            _apply_cycles_colours(self.pending, self.textures, self.sampling, self.warnings)
+        finally:
+            cycles_colours.discard([item for _, item in self.pending])
+        for part in self.parts:
+            part.pop("samplings")
+        scene = _join(self.parts, self.lamps, self.emitters, self.sky, self.textures, self.layers,
+                      tuple(self.sampling))
+        return Export(replace(scene, object_names=tuple(o.key for o in self.objects)), self.objects, self.warnings)
+
+
+def read_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Reading:
+    """The arrays of every object, light and the world as ``depsgraph`` evaluates them;
+    ``Reading.finish`` makes the Export (the copies Cycles evaluates are removed there, or
+    here if the reading fails)."""
     warnings: list[str] = []
     reader = MaterialReader()
     texture_index: dict[str, int] = {}
@@ -64,28 +105,50 @@ def export_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Expo
     sampling: list[tuple] = []
     config = images.find_config()
     pending: list[tuple[dict, cycles_colours.Pending]] = []
+    dark: list[str] = []                  # lights that give nothing, and why
+    check_libraries()
     try:
-        parts, objects = _export_objects(depsgraph, reader, textures, texture_index, layer_index, sampling,
-                                         config, pending)
+        parts, objects, faceless = _export_objects(depsgraph, reader, textures, texture_index, layer_index,
+                                                   sampling, config, pending)
         if not parts:
-            raise SceneError(f"scene {scene.name!r} has no mesh enabled for render: add one, or enable "
-                             "rendering of the hidden ones")
+            raise SceneError(_nothing_to_bake(scene, faceless))
         warnings += reader.warnings()
-        lamps, emitters = export_lights(depsgraph, warnings)
-        sky = export_sky(scene, warnings)
-        _apply_cycles_colours(pending, textures, sampling, warnings)
-    finally:
+        lamps, emitters = export_lights(depsgraph, dark)
+        sky = export_sky(scene, warnings, dark)
+        not_run = drivers_not_run()
+        if not_run:
+            dark.append(drivers_warning(not_run))
+        if dark and not _lit(parts, lamps, emitters, sky):
+            raise SceneError(f"nothing lights the scene: {'; '.join(dark)}")
+        warnings += dark
+    except BaseException:
         cycles_colours.discard([item for _, item in pending])
-    for part in parts:
-        part.pop("samplings")
-    return Export(_join(parts, lamps, emitters, sky, textures, tuple(layer_index), tuple(sampling)), objects,
-                  warnings)
+        raise
+    return Reading(parts, objects, lamps, emitters, sky, textures, tuple(layer_index), sampling, pending, warnings)
+
+
+def _nothing_to_bake(scene, faceless: list[str]) -> str:
+    if faceless:
+        return (f"nothing to bake: {name_list(map(repr, faceless))} {'has' if len(faceless) == 1 else 'have'} no faces, only "
+                "loose edges or vertices (Cycles renders none of them): fill faces (Edit Mode > Face > Fill), "
+                "or give them a Skin or Solidify modifier")
+    return (f"scene {scene.name!r} has no mesh enabled for render: add one, or enable rendering of the hidden "
+            "ones (Disable in Renders, in the Outliner)")
+
+
+def _lit(parts: list[dict], lamps, emitters, sky) -> bool:
+    """Whether anything exported gives light (core checks it again, in general words)."""
+    return bool(any(part["emission"].max(initial=0.0) > 0 for part in parts)
+                or len(lamps) and lamps.power.max() > 0
+                or len(emitters) and emitters.radiance.max() > 0 or np.max(sky) > 0)
 
 
 def _export_objects(depsgraph, reader, textures, texture_index, layer_index, sampling, config, pending):
-    """The arrays of every object (and instance) rendered, with their report records;
-    appends to ``pending`` the objects whose colours Cycles is to evaluate."""
-    parts, objects = [], []
+    """The arrays of every object (and instance) rendered, with their report records, and
+    the names of the rendered objects with no faces; appends to ``pending`` the objects
+    whose colours Cycles is to evaluate."""
+    parts, objects, faceless = [], [], []
+    keys: dict[str, int] = {}
     face_offset = corner_offset = surface_offset = 0
     for instance in depsgraph.object_instances:
         obj = instance.object
@@ -101,6 +164,7 @@ def _export_objects(depsgraph, reader, textures, texture_index, layer_index, sam
         finally:
             obj.to_mesh_clear()
         if part is None:
+            faceless.append(obj.name)
             continue
         surfaces = part.pop("surfaces")
         if any(s.cycles_colour is not None or s.cycles_emission for s in surfaces):
@@ -122,6 +186,9 @@ def _export_objects(depsgraph, reader, textures, texture_index, layer_index, sam
         part["face_layer"] = slot_layer[part["material_index"]]
         f, c = len(part["rho"]), len(part["corner_vertices"])
         key = f"{instance.parent.name}/{obj.name}" if instance.is_instance and instance.parent else obj.name
+        # Instances of one object by one instancer (Geometry Nodes' points) share that name: number them.
+        keys[key] = keys.get(key, 0) + 1
+        key = key if keys[key] == 1 else f"{key} {keys[key]}"
         objects.append(ExportedObject(key, original, range(face_offset, face_offset + f),
                                       range(corner_offset, corner_offset + c), part.pop("loop_of_corner"),
                                       part.pop("local_positions"), part.pop("corner_vertex_local"),
@@ -135,7 +202,7 @@ def _export_objects(depsgraph, reader, textures, texture_index, layer_index, sam
         surface_offset = int(part["surface"].max(initial=-1)) + 1
         face_offset, corner_offset = face_offset + f, corner_offset + c
         parts.append(part)
-    return parts, objects
+    return parts, objects, faceless
 
 
 def _pending(obj, instance, part: dict, surfaces: list, depsgraph) -> cycles_colours.Pending:
@@ -160,7 +227,7 @@ def _apply_cycles_colours(pending, textures: list, sampling: list, warnings: lis
         baked = cycles_colours.evaluate([item for _, item in pending])
     except RuntimeError as error:
         names = sorted({m.name for _, item in pending for m in item.materials if m is not None})
-        warnings.append(f"Cycles could not evaluate the node set-ups of {', '.join(names)} ({error}); "
+        warnings.append(f"Cycles could not evaluate the node set-ups of {name_list(names)} ({error}); "
                         "baked with their viewport colours instead")
         return
     for (part, item), result in zip(pending, baked):

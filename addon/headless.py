@@ -22,11 +22,12 @@ from ..core import images, render
 from ..core.cache import FormFactorCache
 from ..core.errors import SceneError
 from ..core.formfactors import FormFactorSettings
-from .export import export_scene
-from .lights import export_camera
+from .evaluation import as_rendered
+from .export import read_scene
+from .lights import check_camera, export_camera
 from . import outputs
 from .outputs import Output, UsageError, check_input, move_into_place, prepare
-from .writeback import write_back, write_copies
+from .writeback import backlit_warnings, write_back, write_copies
 
 # Quality presets. Patch size is a fraction of the scene's bounding-box diagonal, so a
 # preset suits a room and a tabletop alike; --patch-size gives metres instead.
@@ -67,6 +68,7 @@ class BakeOptions:
     use_cache: bool = True
     report: Path | None = None
     bake_copies: bool = False
+    autoexec: bool = False                         # run the file's Python drivers (a trusted file)
     scheduler: str | None = None
     workers: int | None = None
     tls_dir: Path | None = None
@@ -143,10 +145,13 @@ def check_size(depsgraph, options: BakeOptions) -> None:
                  element_budget=options.element_budget, render=render, count_at=count_at, patch_size=metres)
 
 
-def open_blend(path: Path) -> None:
-    """Open the scene to bake; a file Blender cannot read is a bad input, named with why."""
+def open_blend(path: Path, autoexec: bool = False) -> None:
+    """Open the scene to bake; a file Blender cannot read is a bad input, named with why.
+    ``autoexec`` trusts the file to run its Python (drivers, registered scripts); without
+    it, what the preferences say holds (off in a fresh Blender and in the bpy module)."""
+    trust = {"use_scripts": True} if autoexec else {}
     try:
-        bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
+        bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False, **trust)
     except RuntimeError as error:
         # Blender's message is "Error: <why>" plus context lines; the first says it.
         why = next((line.strip() for line in str(error).splitlines() if line.strip()), "unreadable")
@@ -160,14 +165,20 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     output = check_paths(options)
     clock = time.perf_counter()
     with quiet_stdout(options.quiet):    # Blender's "Read blend: …"
-        open_blend(options.input)
+        open_blend(options.input, options.autoexec)
     scene = bpy.context.scene
     if options.frame is not None:
         scene.frame_set(options.frame)
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    check_size(depsgraph, options)
-    exported = export_scene(scene, depsgraph)
-    camera = export_camera(scene, depsgraph, options.resolution) if options.renders else None
+    if options.renders:
+        check_camera(scene)
+
+    def read(depsgraph):                  # the scene as its render evaluates it
+        check_size(depsgraph, options)
+        camera = export_camera(scene, depsgraph, options.resolution) if options.renders else None
+        return read_scene(scene, depsgraph), camera
+
+    reading, camera = as_rendered(scene, read)
+    exported = reading.finish()
     view = view_settings(scene)
     if any(p.suffix.lower() == ".png" for p in options.renders):
         images.check_display(view["view"], view["look"], view["display"])
@@ -193,9 +204,9 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
         seconds["render"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    warnings = exported.warnings + result.warnings
+    warnings = exported.warnings + result.warnings + backlit_warnings(exported.objects, result.backlit)
     if options.bake_copies:
-        write_copies(exported.objects, result.patches, result.node_radiance, result.node_irradiance)
+        write_copies(exported.objects, result.patches, result.node_radiance, result.node_irradiance, result.shown)
     else:
         write_back(exported.objects, result.corner_radiance, result.corner_irradiance, warnings)
     seconds["writeback"] = time.perf_counter() - clock
@@ -252,7 +263,7 @@ def view_settings(scene) -> dict:
 
 def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
     patches = result.patches
-    front = patches.side > 0
+    front = result.shown
     owner = result.checked.scene.object_id[patches.face]
     radiance = result.patch_radiance
     objects = {}
@@ -308,4 +319,3 @@ def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report
     finally:
         for temporary, _ in staged:
             temporary.unlink(missing_ok=True)
-

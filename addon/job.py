@@ -22,10 +22,11 @@ import bpy
 from ..core import bake as core_bake
 from ..core.cache import FormFactorCache
 from ..core.errors import GoralError
-from .export import Export, export_scene
+from .evaluation import as_rendered
+from .export import Export, read_scene
 from . import preferences
 from .headless import BakeOptions, bake_settings, check_size, runner
-from .writeback import write_back
+from .writeback import backlit_warnings, write_back
 
 # The stages a bake reports, in order, with their share of a typical bake's time (for
 # one progress bar and its estimate; form factors dominate, as in the paper).
@@ -70,9 +71,14 @@ def prepare(context: bpy.types.Context) -> Prepared:
     """Reads the scene to bake (main thread). Raises GoralError for a scene that cannot be baked."""
     scene = context.scene
     options = options_of(scene)                     # first: a farm that cannot be used stops here
-    depsgraph = context.evaluated_depsgraph_get()
-    check_size(depsgraph, options)                  # before exporting what could never be baked
-    exported = export_scene(scene, depsgraph)
+
+    def read(depsgraph):                            # the scene as its render evaluates it
+        check_size(depsgraph, options)              # before exporting what could never be baked
+        return read_scene(scene, depsgraph)
+
+    with own_writes():                              # the reading switches render settings to and fro
+        reading = as_rendered(scene, read, context.view_layer)
+    exported = reading.finish()
     settings, aa = bake_settings(options, exported.scene, scene.unit_settings.scale_length)
     receivers = None
     if scene.goral.selected_only:
@@ -89,7 +95,8 @@ def prepare(context: bpy.types.Context) -> Prepared:
 
 def apply(prepared: Prepared, result: core_bake.Bake) -> tuple[int, list[str]]:
     """Writes the colours back (main thread); returns how many objects got them, and warnings."""
-    warnings = list(prepared.exported.warnings) + list(result.warnings)
+    warnings = (list(prepared.exported.warnings) + list(result.warnings)
+                + backlit_warnings(prepared.exported.objects, result.backlit))
     scale = exposure_scale(bpy.context.scene)
     with own_writes():
         count = write_back(receiving(prepared), scale * result.corner_radiance, result.corner_irradiance, warnings)

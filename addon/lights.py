@@ -13,8 +13,9 @@ from ..core.scene import AreaEmitters, Lamps
 ROUND_SIDES = 32
 
 
-def export_lights(depsgraph: bpy.types.Depsgraph, warnings: list[str]) -> tuple[Lamps, AreaEmitters]:
-    """Every light enabled for render, in Cycles' units (colour × power × 2^exposure)."""
+def export_lights(depsgraph: bpy.types.Depsgraph, dark: list[str]) -> tuple[Lamps, AreaEmitters]:
+    """Every light enabled for render, in Cycles' units (colour × power × 2^exposure);
+    appends to ``dark`` a line for each light that gives nothing although it has power."""
     lamps, polygons, radiance, spreads = [], [], [], []
     for instance in depsgraph.object_instances:
         obj = instance.object
@@ -43,6 +44,9 @@ def export_lights(depsgraph: bpy.types.Depsgraph, warnings: list[str]) -> tuple[
             polygon = _area_polygon(light, matrix)
             area = _polygon_area(polygon)
             if area <= 0:
+                if light.energy > 0:
+                    dark.append(f"area light {obj.name!r} has a size of 0, so its {light.energy:g} W come from "
+                                "no surface and light nothing: give it a Size (Light Properties)")
                 continue
             per_area = power / area if getattr(light, "normalize", True) else power
             polygons.append(polygon)
@@ -82,14 +86,18 @@ def hidden_from_render(instance) -> bool:
     return bool(source.hide_render or (parent is not None and parent.hide_render))
 
 
-def export_sky(scene: bpy.types.Scene, warnings: list[str]) -> np.ndarray:
-    """The world's Background colour × strength, as uniform sky radiance, (3,)."""
+def export_sky(scene: bpy.types.Scene, warnings: list[str], dark: list[str]) -> np.ndarray:
+    """The world's Background colour × strength, as uniform sky radiance, (3,); a world
+    that lights through its Volume output only is a line in ``dark``."""
     world = scene.world
     if world is None or world.node_tree is None:
         return np.zeros(3)
     outputs = [n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeOutputWorld"
                and n.target in {"ALL", "CYCLES"}]
     output = ([n for n in outputs if n.is_active_output] or outputs or [None])[0]
+    if output is not None and output.inputs["Volume"].is_linked and not output.inputs["Surface"].is_linked:
+        dark.append(f"world {world.name!r} lights the scene through its Volume output only, which Goral does "
+                    "not bake: connect a Background to the World Output's Surface")
     if output is None or not output.inputs["Surface"].is_linked:
         return np.zeros(3)
     node = output.inputs["Surface"].links[0].from_node
@@ -103,11 +111,24 @@ def export_sky(scene: bpy.types.Scene, warnings: list[str]) -> np.ndarray:
     return np.array(colour.default_value[:3], float) * float(strength.default_value)
 
 
-def export_camera(scene: bpy.types.Scene, depsgraph, resolution: tuple[int, int] | None = None) -> Camera:
-    """The scene camera as Goral's camera model; SceneError if there is none usable."""
+def check_camera(scene: bpy.types.Scene) -> None:
+    """A scene camera that is a camera, or a SceneError naming what stands in its place."""
     if scene.camera is None:
         raise SceneError(f"scene {scene.name!r} has no camera to render from: add one and make it "
                          "the scene camera, or bake without --render")
+    if scene.camera.type != "CAMERA":
+        raise SceneError(f"the scene camera {scene.camera.name!r} is {_article(scene.camera.type)}, not a camera: "
+                         "make a camera the scene camera (Scene Properties > Camera), or bake without --render")
+
+
+def _article(kind: str) -> str:
+    word = kind.lower().replace("_", " ")
+    return f"{'an' if word[0] in 'aeiou' else 'a'} {word}"
+
+
+def export_camera(scene: bpy.types.Scene, depsgraph, resolution: tuple[int, int] | None = None) -> Camera:
+    """The scene camera as Goral's camera model; SceneError if there is none usable."""
+    check_camera(scene)
     obj = scene.camera.evaluated_get(depsgraph)
     data = obj.data
     if data.type not in {"PERSP", "ORTHO"}:

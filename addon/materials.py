@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..core.errors import name_list
 from ..core.layers import Layer, effective_eta
 
 GREY = (0.8, 0.8, 0.8)
@@ -70,20 +71,20 @@ class MaterialReader:
         found = []
         if self.not_diffuse:
             found.append("transmissive materials: the light they transmit is lost (radiosity "
-                         f"carries reflected light only): {', '.join(sorted(self.not_diffuse))}")
+                         f"carries reflected light only): {name_list(self.not_diffuse)}")
         if self.approximate:
             found.append("materials read approximately (a Metallic, Roughness, IOR, Specular, Transmission "
                          "or Coat input driven by nodes, baked with the input's own value): "
-                         f"{', '.join(sorted(self.approximate))}")
+                         f"{name_list(self.approximate)}")
         if self.lambert:
             found.append("materials with shader set-ups Goral does not read, baked as diffuse surfaces of "
-                         f"the Diffuse Color Cycles gives them: {', '.join(sorted(self.lambert))}")
+                         f"the Diffuse Color Cycles gives them: {name_list(self.lambert)}")
         if self.fallbacks:
             found.append("materials with no material output Cycles renders, baked with their viewport "
-                         f"colour: {', '.join(sorted(self.fallbacks))}")
+                         f"colour: {name_list(self.fallbacks)}")
         if self.missing_images:
             found.append("image textures with no pixels (missing file?), baked with the base colour: "
-                         f"{', '.join(sorted(self.missing_images))}")
+                         f"{name_list(self.missing_images)}")
         return found
 
 

@@ -6,10 +6,23 @@ import bpy
 import numpy as np
 from mathutils.kdtree import KDTree
 
+from ..core.errors import name_list
 from .export import ExportedObject
 
 RADIANCE = "Goral"
 IRRADIANCE = "Goral Irradiance"
+
+
+def backlit_warnings(objects: list[ExportedObject], backlit) -> list[str]:
+    """What the artist should know of objects baked by the backs of their faces."""
+    if len(backlit) == 0:
+        return []
+    one = len(backlit) == 1
+    names = name_list(repr(objects[index].key) for index in backlit)
+    return [f"{names} {'is' if one else 'are'} lit on the backs of {'its' if one else 'their'} faces (the "
+            "normals point away from the light, as in a room made from a cube): the backs' light is written, "
+            "as Cycles shows it; to bake the fronts, flip the normals toward the light (Edit Mode > Mesh > "
+            "Normals > Flip)"]
 
 
 def write_back(objects: list[ExportedObject], radiance: np.ndarray, irradiance: np.ndarray,
@@ -24,7 +37,7 @@ def write_back(objects: list[ExportedObject], radiance: np.ndarray, irradiance: 
     skipped = sorted({o.key for o in objects if o.original is None})
     if skipped:
         warnings.append("instanced objects share their source's mesh, so their lighting is not "
-                        f"written (their report means are): {', '.join(skipped)}; to bake each its own, "
+                        f"written (their report means are): {name_list(skipped)}; to bake each its own, "
                         "make them real (Object > Apply > Make Instances Real) or bake copies "
                         "(python -m goral bake --bake-copies)")
     _make_single_user(baked, warnings)
@@ -90,7 +103,7 @@ def _make_single_user(baked: list[ExportedObject], warnings: list[str]) -> None:
             copied.append(exported.original.name)
     if copied:
         warnings.append("objects shared a mesh but are lit differently; each now has its own copy: "
-                        + ", ".join(sorted(copied)))
+                        + name_list(copied))
 
 
 PREVIEW = "Goral Preview"
@@ -143,10 +156,11 @@ COPIES = "Goral Baked"
 
 
 def write_copies(objects: list[ExportedObject], patches, node_radiance: np.ndarray,
-                 node_irradiance: np.ndarray) -> int:
+                 node_irradiance: np.ndarray, shown: np.ndarray | None = None) -> int:
     """``--bake-copies``: the baked geometry at full detail in a ``Goral Baked`` collection.
 
-    One object per baked object or instance, one face per front patch and one vertex per
+    One object per baked object or instance, one face per patch on the side shown
+    (``shown`` (p,) bool; the fronts by default) and one vertex per
     patch corner (shared within a surface), coloured by node; the originals and their
     instancers are hidden from render so the copies replace them.
     """
@@ -156,7 +170,7 @@ def write_copies(objects: list[ExportedObject], patches, node_radiance: np.ndarr
         scene.collection.children.link(collection)
     owner = patches_owner(patches, objects)
     for index, exported in enumerate(objects):
-        mine = np.flatnonzero((patches.side > 0) & (owner == index))
+        mine = np.flatnonzero((patches.side > 0 if shown is None else shown) & (owner == index))
         if len(mine) == 0:
             continue
         mesh = _patch_mesh(f"{exported.key} (Goral)", patches, mine, node_radiance, node_irradiance)

@@ -159,7 +159,8 @@ class Bake:
     irradiance : (n, 3) all light arriving at each patch, H = direct + F·B
     node_radiance : (q, 3) radiance B/π averaged at shading nodes
     node_irradiance : (q, 3) H/π averaged at shading nodes (lighting without albedo)
-    corner_radiance, corner_irradiance : (c, 3) the same at the scene's corners, front side
+    corner_radiance, corner_irradiance : (c, 3) the same at the scene's corners: the front
+        side, or the back for the objects in ``backlit``
     seconds : per stage; rays : all rays cast (those of direct light only when it ran in
         this process)
     cache_status : "hit", "miss" or "off" for the form-factor cache, "reused" for F taken
@@ -174,6 +175,8 @@ class Bake:
         shadows cross a patch)
     gather_cache_status : as cache_status, for the final gather's rows
     elements : {"initial": patches subdivision made, "final": after adaptive refinement}
+    backlit : (k,) int64 ids of the objects lit on the backs of their faces, whose corners
+        show the back side (``shading.backlit_objects``)
     warnings : one-line messages for the user (a discarded cache file, say)
     """
 
@@ -203,6 +206,17 @@ class Bake:
     node_lamp_direct: np.ndarray | None = None
     gather_cache_status: str = "off"
     elements: dict = field(default_factory=dict)
+    backlit: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    @property
+    def shown(self) -> np.ndarray:
+        """(p,) bool: the patches on the side the corners show (the front, or the back of
+        a backlit object's faces): what a report's means are taken over."""
+        owner = self.checked.scene.object_id
+        if owner is None or len(self.backlit) == 0:
+            return self.patches.side > 0
+        back = np.isin(owner[self.patches.face], self.backlit)
+        return np.where(back, self.patches.side < 0, self.patches.side > 0)
 
     @property
     def patch_radiance(self) -> np.ndarray:
@@ -367,7 +381,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         # only their materials are read anew, without subdividing or refining again.
         patches, initial = recoloured(reuse.patches, checked), reuse.elements["initial"]
     else:
-        patches = subdivide(checked, settings.patch_size)
+        patches = subdivide(checked, settings.patch_size, settings.memory_budget)
         initial = len(patches)
     result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
                             time.perf_counter() - clock, preview)
@@ -488,10 +502,13 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
         node_radiance = shading.node_values(patches, _shown_radiance(patches, irradiance))
         node_irradiance = shading.node_values(patches, irradiance / np.pi)
     seconds["gather"] = time.perf_counter() - clock
+    backlit = shading.backlit_objects(patches, scene.object_id, irradiance)
+    back = shading.corners_of_objects(scene.face_starts, scene.object_id, backlit)
     return Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
-                node_radiance, node_irradiance, shading.corner_values(patches, node_radiance),
-                shading.corner_values(patches, node_irradiance), seconds, rays, cache_status, warnings,
-                plan.method, found, key, settings, lights_key, node_direct, node_lamp_direct, gather_status)
+                node_radiance, node_irradiance, shading.corner_values(patches, node_radiance, back),
+                shading.corner_values(patches, node_irradiance, back), seconds, rays, cache_status, warnings,
+                plan.method, found, key, settings, lights_key, node_direct, node_lamp_direct, gather_status,
+                backlit=backlit)
 
 
 def _node_direct(geometry, scene, exact_faces, found, settings: BakeSettings, run) -> tuple:

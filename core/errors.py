@@ -21,3 +21,16 @@ class FarmError(GoralError):
 
 class FarmLost(FarmError):
     """The farm went away mid-bake: its scheduler, or every worker that runs this Goral."""
+
+
+# A message names this many things at most; the rest are counted (a warning that listed
+# 1,999 objects on one line was 24,076 characters long).
+NAMED_AT_MOST = 5
+
+
+def name_list(names, most: int = NAMED_AT_MOST) -> str:
+    """Names for a one-line message, sorted: "A, B, C" or "A, B, C, D, E and 1,994 more"."""
+    names = sorted(names)
+    if len(names) <= most:
+        return ", ".join(names)
+    return f"{', '.join(names[:most])} and {len(names) - most:,} more"

@@ -40,6 +40,8 @@ class Patches:
     nodes : (p, 4) int64, shading node of each corner (shared within a surface and side)
     node_positions : (q, 3) float64
     corner_nodes : (c,) int64, the front-side node at each scene corner
+    back_corner_nodes : (c,) int64, the back-side node at each scene corner, -1 where its
+        face has no back (one-sided, or skipped)
     uv : (p, 4, 2) float64, texture coordinates of the corners (zero without UVs)
     texture : (p,) int64, the face's albedo texture, -1 for none (rho is then its mean)
     textures : the scene's textures, (h, w, 3) float32 linear or uint8 sRGB each (see Scene)
@@ -73,6 +75,7 @@ class Patches:
     painted: np.ndarray
     colours: np.ndarray
     texture_sampling: tuple = ()
+    back_corner_nodes: np.ndarray | None = None
 
     def sampling(self, index: int) -> tuple:
         """(interpolation, extension) of texture ``index``."""
@@ -272,14 +275,15 @@ def _with_back_sides(checked, front, face, is_triangle, covered) -> Patches:
     areas = _length(area_vectors)
     normals = area_vectors / np.where(areas > 0, areas, 1)[:, None]
     centres = np.where(is_triangle[:, None], corners[:, :3].mean(axis=1), corners.mean(axis=1))
-    nodes, node_positions, corner_nodes = _weld_nodes(scene, corners, face, side, covered)
+    nodes, node_positions, corner_nodes, back_corner_nodes = _weld_nodes(scene, corners, face, side, covered)
     painted = np.zeros(len(face), bool) if scene.face_painted is None else scene.face_painted[face]
     colours = np.where(painted[:, None, None], colours, 0.0)
     painted_base = np.where(is_triangle[:, None], colours[:, :3].mean(axis=1),   # a bilinear map's mean
                             colours.mean(axis=1))                             # is its corners' mean
     return Patches(corners=corners, is_triangle=is_triangle, centres=centres, normals=normals, areas=areas,
                    face=face, side=side, twin=twin, nodes=nodes, node_positions=node_positions,
-                   corner_nodes=corner_nodes, uv=uv, covered=covered, painted=painted, colours=colours,
+                   corner_nodes=corner_nodes, back_corner_nodes=back_corner_nodes, uv=uv, covered=covered,
+                   painted=painted, colours=colours,
                    **_materials(scene, face, uv, is_triangle, painted, painted_base))
 
 
@@ -337,7 +341,7 @@ def _texture_means(rho, chosen, image, uv, is_triangle, sampling, per_axis: int 
 def _weld_nodes(scene, corners, face, side, covered):
     """Shared shading nodes: one per (surface, side, covered or not, position), found by
     quantised position. A scene corner takes the node of its face's open front pieces
-    there, or of covered ones where only they reach it."""
+    there, or of covered ones where only they reach it; and likewise on the back."""
     extent = max(float(np.ptp(scene.vertices, axis=0).max()), 1e-9)
     step = 1e-7 * extent
     keys = np.concatenate([
@@ -346,7 +350,8 @@ def _weld_nodes(scene, corners, face, side, covered):
     corner_face = np.repeat(np.arange(scene.face_count), np.diff(scene.face_starts))
     corner_keys = [np.concatenate([
         np.stack([scene.surface[corner_face], np.full(len(corner_face), kind, np.int64)], axis=1),
-        np.round(scene.vertices[scene.corner_vertices] / step).astype(np.int64)], axis=1) for kind in (2, 3)]
+        np.round(scene.vertices[scene.corner_vertices] / step).astype(np.int64)], axis=1)
+        for kind in (2, 3, -2, -1)]                       # 2·side + covered: front, then back
     unique, inverse = np.unique(np.concatenate([keys, *corner_keys]), axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     patch_ids = inverse[:len(keys)]
@@ -355,9 +360,10 @@ def _weld_nodes(scene, corners, face, side, covered):
     node_positions[nodes] = corners.reshape(-1, 3)
     lookup = np.full(len(unique), -1, np.int64)
     lookup[used] = np.arange(len(used))
-    open_node, covered_node = lookup[inverse[len(keys):]].reshape(2, -1)
+    open_node, covered_node, open_back, covered_back = lookup[inverse[len(keys):]].reshape(4, -1)
     corner_nodes = np.where(open_node >= 0, open_node, covered_node)  # -1 at corners of skipped faces
-    return nodes.reshape(-1, 4), node_positions, corner_nodes
+    back_corner_nodes = np.where(open_back >= 0, open_back, covered_back)
+    return nodes.reshape(-1, 4), node_positions, corner_nodes, back_corner_nodes
 
 
 def _convex_quads(checked: CheckedScene) -> np.ndarray:

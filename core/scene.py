@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SceneError
+from .errors import SceneError, name_list
 from .polygons import convex_faces, newell_normals, tangled_faces, tangled_normals, triangle_vectors, triangulate
 
 LAMP_KINDS = ("point", "spot", "sun")
@@ -213,14 +213,7 @@ class CheckedScene:
         names = self.scene.object_names
         if len(names) <= ids.max():                # no names to give: how many objects
             return f"{faces} skipped (in {len(ids)} object{'s' if len(ids) > 1 else ''}): {fix}"
-        named = sorted(names[i] for i in ids)
-        more = len(named) - SKIPPED_NAMED
-        listed = ", ".join(named[:SKIPPED_NAMED]) + (f" and {more} more" if more > 0 else "")
-        return f"{faces} skipped ({listed}): {fix}"
-
-
-# Objects named in the skipped-faces warning; the rest are counted.
-SKIPPED_NAMED = 3
+        return f"{faces} skipped ({name_list(names[i] for i in ids)}): {fix}"
 
 
 def check(scene: Scene) -> CheckedScene:

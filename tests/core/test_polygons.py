@@ -80,10 +80,10 @@ def test_faces_of_no_area_are_skipped_with_one_warning_naming_their_objects():
     result = bake(scene, BakeSettings(patch_size=0.5, refine_passes=1, refine_threshold=0.0))
     assert result.warnings == ["3 faces of zero area were skipped (Dot, Rail): their corners lie on a line "
                                "or a point; Mesh > Clean Up > Degenerate Dissolve removes them"]
-    five = Scene.from_polygons([BOW_TIE] + [line] * 5, rho=0.5, sky=np.ones(3))
-    five = replace(five, object_id=np.arange(6), object_names=("Bow tie", "E", "B", "D", "A", "C"))
-    assert check(five).skipped_warning().startswith("5 faces of zero area were skipped (A, B, C and 2 more): ")
+    seven = Scene.from_polygons([BOW_TIE] + [line] * 7, rho=0.5, sky=np.ones(3))
+    five = replace(seven, object_id=np.arange(8), object_names=("Bow tie", "E", "B", "G", "D", "A", "F", "C"))
+    assert check(five).skipped_warning().startswith("7 faces of zero area were skipped (A, B, C, D, E and 2 more): ")
     unnamed = replace(five, object_names=())
-    assert check(unnamed).skipped_warning().startswith("5 faces of zero area were skipped (in 5 objects): ")
+    assert check(unnamed).skipped_warning().startswith("7 faces of zero area were skipped (in 7 objects): ")
     one = check(Scene.from_polygons([BOW_TIE, line], rho=0.5, sky=np.ones(3)))    # no object ids
     assert one.skipped_warning().startswith("1 face of zero area was skipped: their corners")

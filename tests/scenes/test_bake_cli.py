@@ -622,7 +622,7 @@ def corrupt_texture(tmp_path):
 @pytest.mark.parametrize("build, extra, warning", [
     (non_manifold, [], None),
     (self_intersecting, [], None),
-    (some_degenerate, [], "goral: warning: 1 face of zero area was skipped (in 1 object): their corners lie on "
+    (some_degenerate, [], "goral: warning: 1 face of zero area was skipped (Mixed): their corners lie on "
                           "a line or a point; Mesh > Clean Up > Degenerate Dissolve removes them"),
     (camera_inside, ["--render", "view.png", "--resolution", "16x16"], None),
     (corrupt_texture, [], "goral: warning: image textures with no pixels (missing file?), baked with the base "
