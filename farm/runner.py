@@ -215,6 +215,8 @@ class DaskRunner:
                     values = done if keep else self._results(done)
                     newly = 0
                     for future, value in zip(done, values):
+                        if future not in running:          # a twin whose run won earlier in this batch
+                            continue
                         index = running.pop(future)
                         twin = next((f for f, i in running.items() if i == index), None)
                         if twin is not None:               # the first of two runs wins
