@@ -293,3 +293,31 @@ def test_instances_of_one_object_by_one_instancer_each_have_their_own_report_ent
     assert max(means) > 10 * min(means)                       # near the lamp and far from it, each its own
     warned = [line for line in done.stderr.splitlines() if "instanced objects" in line]
     assert len(warned) == 1 and "and 7 more" in warned[0] and len(warned[0]) < 600   # five named, the rest counted
+
+
+def test_geometry_nodes_instances_each_have_their_own_report_entry(tmp_path):
+    """Instances of geometry (not of an object) by Geometry Nodes all come as the
+    instancer's own name: each still gets an entry."""
+    scene = blends.empty_scene()
+    field = blends.plane(scene, "Field", size=0.1, mat=blends.material("Grey"))
+    tree = bpy.data.node_groups.new("Scatter", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    grid, box = tree.nodes.new("GeometryNodeMeshGrid"), tree.nodes.new("GeometryNodeMeshCube")
+    grid.inputs["Vertices X"].default_value, grid.inputs["Vertices Y"].default_value = 5, 1
+    grid.inputs["Size X"].default_value = 8.0
+    box.inputs["Size"].default_value = (0.2, 0.2, 0.2)
+    scatter, output = tree.nodes.new("GeometryNodeInstanceOnPoints"), tree.nodes.new("NodeGroupOutput")
+    tree.links.new(grid.outputs["Mesh"], scatter.inputs["Points"])
+    tree.links.new(box.outputs["Mesh"], scatter.inputs["Instance"])
+    tree.links.new(scatter.outputs["Instances"], output.inputs[0])
+    field.modifiers.new("Scatter", "NODES").node_group = tree
+    lamp = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", "POINT"))
+    lamp.data.energy, lamp.location = 100.0, (-4.0, 0.0, 1.0)
+    scene.collection.objects.link(lamp)
+    blends.world(scene)
+    report = baked(blends.save(tmp_path / "scatter.blend"), tmp_path)
+    keys = sorted(report["objects"])
+    assert len(keys) == 5 and len(set(keys)) == 5, keys
+    means = [report["objects"][key]["mean_radiance"][0] for key in keys]
+    assert max(means) > 5 * min(means)                        # 1/r² along the row: each its own light
