@@ -1,10 +1,10 @@
 """Blender side of Goral: UI, export of scenes to core arrays, write-back."""
 
-from . import commands, operators, panels, preferences, properties
+from . import commands, hookup, operators, panels, preferences, properties
 
 # Submodules, each with its own register/unregister; registered in this order
 # and unregistered in reverse, so later modules may rely on earlier ones.
-modules = (properties, preferences, operators, panels, commands)
+modules = (properties, preferences, operators, hookup, panels, commands)
 
 
 def register() -> None:

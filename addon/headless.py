@@ -24,6 +24,7 @@ from ..core.errors import SceneError
 from ..core.formfactors import FormFactorSettings
 from .evaluation import as_rendered
 from .export import read_scene
+from .hookup import hooks_lifted, refresh_exports
 from .lights import check_camera, export_camera
 from . import outputs
 from .outputs import Output, UsageError, check_input, move_into_place, prepare
@@ -177,8 +178,9 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
         camera = export_camera(scene, depsgraph, options.resolution) if options.renders else None
         return read_scene(scene, depsgraph), camera
 
-    reading, camera = as_rendered(scene, read)
-    exported = reading.finish()
+    with hooks_lifted():                  # a file saved with Use Bake in Materials: never read back
+        reading, camera = as_rendered(scene, read)
+        exported = reading.finish()
     view = view_settings(scene)
     if any(p.suffix.lower() == ".png" for p in options.renders):
         images.check_display(view["view"], view["look"], view["display"])
@@ -209,6 +211,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
         write_copies(exported.objects, result.patches, result.node_radiance, result.node_irradiance, result.shown)
     else:
         write_back(exported.objects, result.corner_radiance, result.corner_irradiance, warnings)
+        refresh_exports(scene)            # Light × Albedo's COLOR_0, at the exposure it was hooked up with
     seconds["writeback"] = time.perf_counter() - clock
     _stage_done(progress, "writeback")
     for message in warnings:

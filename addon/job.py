@@ -26,6 +26,7 @@ from .evaluation import as_rendered
 from .export import Export, read_scene
 from . import preferences
 from .headless import BakeOptions, bake_settings, check_size, runner
+from .hookup import hooks_lifted, refresh_exports
 from .writeback import backlit_warnings, write_back
 
 # The stages a bake reports, in order, with their share of a typical bake's time (for
@@ -76,9 +77,11 @@ def prepare(context: bpy.types.Context) -> Prepared:
         check_size(depsgraph, options)              # before exporting what could never be baked
         return read_scene(scene, depsgraph)
 
-    with own_writes():                              # the reading switches render settings to and fro
+    # The reading switches render settings to and fro, and reads the materials with Goral's
+    # own hook-ups taken out (Goral never reads its colours back), put back after.
+    with own_writes(), hooks_lifted():
         reading = as_rendered(scene, read, context.view_layer)
-    exported = reading.finish()
+        exported = reading.finish()
     settings, aa = bake_settings(options, exported.scene, scene.unit_settings.scale_length)
     receivers = None
     if scene.goral.selected_only:
@@ -100,6 +103,7 @@ def apply(prepared: Prepared, result: core_bake.Bake) -> tuple[int, list[str]]:
     scale = exposure_scale(bpy.context.scene)
     with own_writes():
         count = write_back(receiving(prepared), scale * result.corner_radiance, result.corner_irradiance, warnings)
+        refresh_exports(bpy.context.scene, bpy.context.scene.goral.exposure)   # Light × Albedo's COLOR_0
     return count, warnings
 
 

@@ -12,7 +12,7 @@ from bpy.props import StringProperty
 
 from ..core import images, render
 from ..core.errors import GoralError
-from . import job
+from . import hookup, job
 from .headless import view_settings
 from .lights import export_camera
 from . import writeback
@@ -154,18 +154,21 @@ class GORAL_OT_render_view(bpy.types.Operator):
 
 
 class GORAL_OT_clear(bpy.types.Operator):
-    """Remove Goral's colour attributes and render image; your own colour attributes stay"""
+    """Remove Goral's colour attributes and render image, and take the bake out of materials
+    (restored as they were); your own colour attributes stay"""
 
     bl_idname = "goral.clear"
     bl_label = "Clear Bake"
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
+        with job.own_writes():           # the materials first: none may read an attribute that is gone
+            unhooked = hookup.unhook_all()
         cleared = 0
         for mesh in bpy.data.meshes:
             if mesh.library is not None:
                 continue
-            for name in (RADIANCE, IRRADIANCE):
+            for name in (RADIANCE, IRRADIANCE, hookup.EXPORT):
                 attribute = mesh.color_attributes.get(name)
                 if attribute is not None:
                     mesh.color_attributes.remove(attribute)
@@ -174,7 +177,8 @@ class GORAL_OT_clear(bpy.types.Operator):
         if image is not None:
             bpy.data.images.remove(image)
         job.last = None
-        self.report({"INFO"}, f"cleared the bake from {cleared} meshes")
+        restored = f" and took it out of {unhooked} materials, restored as they were" if unhooked else ""
+        self.report({"INFO"}, f"cleared the bake from {cleared} meshes{restored}")
         return {"FINISHED"}
 
 
@@ -197,55 +201,6 @@ class GORAL_OT_before_after(bpy.types.Operator):
             return {"CANCELLED"}
         self.report({"INFO"}, "showing the bake" if shown == "VERTEX" else "showing the scene's own colours")
         return {"FINISHED"}
-
-
-class GORAL_OT_hook_up(bpy.types.Operator):
-    """Show the bake in the baked objects' materials: a Color Attribute node reading "Goral"
-    into their Emission Color or Base Color, for EEVEE and game-engine exports (glTF's COLOR_0)"""
-
-    bl_idname = "goral.hook_up"
-    bl_label = "Use Bake in Materials"
-    bl_options = {"REGISTER", "UNDO"}
-
-    into: bpy.props.EnumProperty(
-        name="Into", default="EMISSION",
-        items=[("EMISSION", "Emission", "Emission Color (strength 1): the baked light is seen as it is"),
-               ("BASE_COLOR", "Base Color", "Base Color: what game engines read as a baked light map")],
-        description="Which input of the Principled BSDF takes the baked colours")
-
-    def execute(self, context):
-        linked = set()
-        for obj in context.scene.objects:
-            if obj.type != "MESH" or RADIANCE not in obj.data.color_attributes:
-                continue
-            for slot in obj.material_slots:
-                material = slot.material
-                if material is None or material.library is not None or material.name in linked:
-                    continue
-                if _hook_up(material, self.into):
-                    linked.add(material.name)
-        self.report({"INFO"}, f"the bake feeds {len(linked)} materials" if linked else
-                    "no baked object has a Principled BSDF material to feed")
-        return {"FINISHED"}
-
-
-def _hook_up(material, into: str) -> bool:
-    """One material: a "Goral Bake" Color Attribute node into its Principled BSDF (again: replaced)."""
-    tree = material.node_tree
-    shader = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None)
-    if shader is None:
-        return False
-    node = tree.nodes.get("Goral Bake") or tree.nodes.new("ShaderNodeVertexColor")
-    node.name = node.label = "Goral Bake"
-    node.layer_name = RADIANCE
-    node.location = (shader.location.x - 300, shader.location.y - 400)
-    target = shader.inputs["Emission Color" if into == "EMISSION" else "Base Color"]
-    for link in list(target.links):
-        tree.links.remove(link)
-    tree.links.new(node.outputs["Color"], target)
-    if into == "EMISSION" and shader.inputs["Emission Strength"].default_value == 0:
-        shader.inputs["Emission Strength"].default_value = 1.0
-    return True
 
 
 def start(operator, context, reuse=None) -> bool:
@@ -349,7 +304,7 @@ def _redraw(context) -> None:
 
 
 classes = (GORAL_OT_bake, GORAL_OT_resolve, GORAL_OT_cancel, GORAL_OT_render_view, GORAL_OT_clear,
-           GORAL_OT_before_after, GORAL_OT_hook_up)
+           GORAL_OT_before_after)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 

@@ -76,7 +76,9 @@ class GORAL_PT_radiosity_output(RenderPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("goral.render_view", icon="IMAGE")
         row.operator("goral.clear", icon="TRASH")
-        layout.operator_menu_enum("goral.hook_up", "into", icon="NODE_MATERIAL")
+        row = layout.row(align=True)
+        row.operator_menu_enum("goral.hook_up", "mode", icon="NODE_MATERIAL")
+        row.operator("goral.unhook", text="", icon="X")
 
 
 classes = (GORAL_PT_radiosity, GORAL_PT_radiosity_output)

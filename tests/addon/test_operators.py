@@ -363,36 +363,6 @@ def test_local_workers_are_listed_bake_the_same_colours_and_are_gone_after(corne
         goral.register()
 
 
-def test_the_bake_hooked_into_materials_reaches_gltf_as_color_0(cornell, tmp_path):
-    """Blender's bundled glTF exporter carries the Goral attribute, fed to Base Color by
-    Use Bake in Materials, as COLOR_0; read back from the file, it is the bake."""
-    import json
-    import struct
-
-    bpy.ops.goral.bake()
-    assert bpy.ops.goral.hook_up(into="BASE_COLOR") == {"FINISHED"}
-    floor = cornell.objects["Floor"]
-    baked = np.frombuffer(attributes(cornell)[("Floor", "Goral")], np.float32).reshape(-1, 4)[:, :3]
-    for obj in cornell.objects:
-        obj.select_set(obj.name == "Floor")
-    target = tmp_path / "floor.gltf"
-    bpy.ops.export_scene.gltf(filepath=str(target), export_format="GLTF_SEPARATE", use_selection=True,
-                              export_vertex_color="MATERIAL")
-    document = json.loads(target.read_text())
-    primitive = document["meshes"][0]["primitives"][0]
-    accessor = document["accessors"][primitive["attributes"]["COLOR_0"]]
-    view = document["bufferViews"][accessor["bufferView"]]
-    data = (tmp_path / document["buffers"][view["buffer"]]["uri"]).read_bytes()
-    width = {"VEC3": 3, "VEC4": 4}[accessor["type"]]
-    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
-    assert accessor["componentType"] == 5126                        # float
-    colours = np.array(struct.unpack_from(f"<{accessor['count'] * width}f", data, start)).reshape(-1, width)[:, :3]
-    # glTF has one colour per vertex of the split mesh; every exported one is a baked corner's
-    for colour in colours:
-        assert np.abs(baked - colour).max(axis=1).min() < 1e-5
-    assert len(floor.data.materials[0].node_tree.nodes["Goral Bake"].outputs["Color"].links) == 1
-
-
 def test_exposure_retones_the_bake_without_solving_again(cornell, monkeypatch):
     bpy.ops.goral.bake()
     before = np.frombuffer(attributes(cornell)[("Floor", "Goral")], np.float32).reshape(-1, 4)[:, :3]
