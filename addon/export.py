@@ -121,6 +121,11 @@ def read_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Readin
         if dark and not _lit(parts, lamps, emitters, sky):
             raise SceneError(f"nothing lights the scene: {'; '.join(dark)}")
         warnings += dark
+        if _world_only(parts, lamps, emitters, sky, pending):
+            warnings.append(f"only the world (Background colour × strength, {np.round(sky, 3).tolist()} in "
+                            f"world {scene.world.name!r}) lights the scene: no lamp, area light or emissive "
+                            "material, so the bake is as dim as that sky; add a light, or raise the world's "
+                            "Strength")
     except BaseException:
         cycles_colours.discard([item for _, item in pending])
         raise
@@ -134,6 +139,12 @@ def _nothing_to_bake(scene, faceless: list[str]) -> str:
                 "or give them a Skin or Solidify modifier")
     return (f"scene {scene.name!r} has no mesh enabled for render: add one, or enable rendering of the hidden "
             "ones (Disable in Renders, in the Outliner)")
+
+
+def _world_only(parts: list[dict], lamps, emitters, sky, pending) -> bool:
+    """Whether the world's sky is all that gives light (Cycles-evaluated emission may give more)."""
+    return bool(np.max(sky) > 0 and not any(item.emission for _, item in pending)
+                and not _lit(parts, lamps, emitters, np.zeros(3)))
 
 
 def _lit(parts: list[dict], lamps, emitters, sky) -> bool:

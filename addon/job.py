@@ -31,9 +31,9 @@ from .writeback import backlit_warnings, write_back
 
 # The stages a bake reports, in order, with their share of a typical bake's time (for
 # one progress bar and its estimate; form factors dominate, as in the paper).
-STAGES = {"export": 0.05, "form_factors": 0.55, "solve": 0.1, "gather": 0.25, "writeback": 0.05}
-LABELS = {"export": "Exporting", "form_factors": "Form factors", "solve": "Solving", "gather": "Final gather",
-          "writeback": "Writing colours", "render": "Rendering"}
+STAGES = {"export": 0.05, "patches": 0.05, "form_factors": 0.5, "solve": 0.1, "gather": 0.25, "writeback": 0.05}
+LABELS = {"export": "Exporting", "patches": "Cutting patches", "form_factors": "Form factors", "solve": "Solving",
+          "gather": "Final gather", "writeback": "Writing colours", "render": "Rendering"}
 
 
 class Cancelled(Exception):
@@ -88,12 +88,22 @@ def prepare(context: bpy.types.Context) -> Prepared:
         receivers = {obj.name for obj in context.selected_objects}
         if not receivers:
             raise GoralError("nothing is selected: select the objects to bake, or untick Selected Only")
+        if not any(o.original is not None and o.original.name in receivers for o in exported.objects):
+            raise GoralError(_no_mesh_selected(context.selected_objects))
     if scene.goral.changed_only:
         edited_ones = changed_receivers(scene)
         if edited_ones is not None:
             receivers = edited_ones if receivers is None else receivers & edited_ones
     cache = FormFactorCache(**preferences.cache_options()) if options.use_cache else None
     return Prepared(exported, options, settings, aa, receivers, cache)
+
+
+def _no_mesh_selected(selected) -> str:
+    """Selected Only with none of the baked meshes selected (a light, say): what is, and the fix."""
+    from ..core.errors import name_list
+
+    return (f"Selected Only: no mesh to bake is selected, only {name_list([repr(o.name) for o in selected])}: "
+            "select the meshes to bake, or untick Selected Only")
 
 
 def apply(prepared: Prepared, result: core_bake.Bake) -> tuple[int, list[str]]:
@@ -189,6 +199,11 @@ class BakeJob:
         self._stop.set()
 
     @property
+    def cancelling(self) -> bool:
+        """Asked to stop: the thread may still be finishing the job it is in."""
+        return self._stop.is_set()
+
+    @property
     def running(self) -> bool:
         return self._thread.is_alive()
 
@@ -218,7 +233,7 @@ class BakeJob:
 
     def _run(self) -> None:
         try:
-            self._tick("form_factors", 0, 1)
+            self._tick("patches", 0, 1)
             notes: list[str] = []                               # a farm lost mid-bake, say
             with runner(self.prepared.options, announce=notes.append) as run:   # this process, or the farm
                 result = core_bake.bake(self.prepared.exported.scene, self.prepared.settings, run=run,

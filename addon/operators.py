@@ -12,7 +12,7 @@ from bpy.props import StringProperty
 
 from ..core import images, render
 from ..core.errors import GoralError
-from . import hookup, job
+from . import hookup, job, modes
 from .headless import view_settings
 from .lights import export_camera
 from . import writeback
@@ -21,6 +21,8 @@ from .writeback import IRRADIANCE, RADIANCE
 RENDER_IMAGE = "Goral Render"
 # How often the modal bake looks at its worker (seconds): what the UI waits at most.
 POLL_SECONDS = 0.1
+# The status bar between Esc and the worker thread's end (the job it is in finishes first).
+CANCELLING = "Cancelling…"
 
 
 class BakeSteps:
@@ -50,14 +52,20 @@ class BakeSteps:
         if work is None:
             return {"CANCELLED"}
         if event.type == "ESC":
-            work.cancel()
-            work.wait(timeout=5.0)
-            return _finish(self, context, work, work.poll())
+            work.cancel()                   # said once the thread has stopped: the polls below wait for it
+            _status(context, CANCELLING)
+            return {"RUNNING_MODAL"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
+        alive = work.running                # looked at first: a thread that has ended has sent all it will
         messages = work.poll()
-        if any(kind not in ("progress", "preview") for kind, _ in messages):
-            return _finish(self, context, work, messages)
+        self._ended = getattr(self, "_ended", []) + [m for m in messages if m[0] not in ("progress", "preview")]
+        if not alive:
+            return _finish(self, context, work, self._ended)
+        if work.cancelling or self._ended:  # its last message is in, or it was asked to stop: wait for it
+            _status(context, CANCELLING if work.cancelling else work.progress.text())
+            _redraw(context)
+            return {"RUNNING_MODAL"}
         for kind, value in messages:
             if kind == "progress":
                 work.progress = value
@@ -189,18 +197,41 @@ class GORAL_OT_before_after(bpy.types.Operator):
     bl_label = "Before / After"
 
     def execute(self, context):
-        shown = None
-        for window in context.window_manager.windows:
-            for area in window.screen.areas:
-                if area.type == "VIEW_3D":
-                    shading = area.spaces.active.shading
-                    shown = "MATERIAL" if shading.color_type == "VERTEX" else "VERTEX"
-                    shading.type, shading.color_type = "SOLID", shown
-        if shown is None:
+        spaces = list(_viewports(context))
+        if not spaces:
             self.report({"WARNING"}, "no 3D viewport to switch")
             return {"CANCELLED"}
-        self.report({"INFO"}, "showing the bake" if shown == "VERTEX" else "showing the scene's own colours")
+        back = all(_shows_bake(space.shading) for space in spaces)
+        for space in spaces:
+            shading = space.shading
+            if back:            # exactly what it showed before, Material Preview and Texture colour too
+                shading.type, shading.color_type = _before.pop(space.as_pointer(), ("SOLID", "MATERIAL"))
+            elif not _shows_bake(shading):
+                _show_bake(space)
+        self.report({"INFO"}, "showing the scene's own colours" if back else "showing the bake")
         return {"FINISHED"}
+
+
+# What each 3D viewport showed before Before / After (or a finished bake) switched it to
+# the bake, by its space: (shading type, colour type), to switch back to exactly that.
+_before: dict[int, tuple[str, str]] = {}
+
+
+def _viewports(context):
+    for window in context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                yield area.spaces.active
+
+
+def _shows_bake(shading) -> bool:
+    return shading.type == "SOLID" and shading.color_type == "VERTEX"
+
+
+def _show_bake(space) -> None:
+    """Solid shading in attribute colours, what it showed remembered for Before / After."""
+    _before[space.as_pointer()] = (space.shading.type, space.shading.color_type)
+    space.shading.type, space.shading.color_type = "SOLID", "VERTEX"
 
 
 def start(operator, context, reuse=None) -> bool:
@@ -220,7 +251,8 @@ def _prepare(operator, context) -> job.Prepared | None:
         operator.report({"ERROR"}, "a bake is already running: wait for it, or cancel it (Esc)")
         return None
     try:
-        return job.prepare(context)
+        with modes.object_mode(context):    # read in Object Mode: Edit Mode's edits flushed to the meshes
+            return job.prepare(context)
     except GoralError as error:
         operator.report({"ERROR"}, str(error))
         return None
@@ -234,6 +266,14 @@ def _finish(operator, context, work: job.BakeJob, messages: list) -> set:
     if job.running is work:
         job.running = None
     _status(context, None)
+    operator._ended = []
+    with modes.object_mode(context):        # written in Object Mode: Edit Mode's mesh would overwrite it
+        return _ended(operator, context, work, messages)
+
+
+def _ended(operator, context, work: job.BakeJob, messages: list) -> set:
+    """What a bake's end does in Object Mode: the preview gone, the outcome reported, the
+    colours written if it succeeded."""
     with job.own_writes():
         writeback.end_preview(work.preview_saved)
     outcome = next(((kind, value) for kind, value in messages if kind not in ("progress", "preview")),
@@ -282,12 +322,9 @@ def _image_datablock(image: np.ndarray) -> bpy.types.Image:
 
 
 def _show_attribute_colours(context) -> None:
-    for window in context.window_manager.windows:
-        for area in window.screen.areas:
-            if area.type == "VIEW_3D":
-                shading = area.spaces.active.shading
-                if shading.type == "SOLID":
-                    shading.color_type = "VERTEX"
+    for space in _viewports(context):
+        if space.shading.type == "SOLID" and not _shows_bake(space.shading):
+            _show_bake(space)
 
 
 def _status(context, text: str | None) -> None:

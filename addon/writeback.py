@@ -121,8 +121,8 @@ def show_preview(objects: list[ExportedObject], radiance: np.ndarray, saved: dic
         if exported.original is None or exported.original.type != "MESH":
             continue
         mesh = exported.original.data
-        if users[mesh.name] > 1 or mesh.users > 1 or mesh.library is not None:
-            continue
+        if users[mesh.name] > 1 or mesh.users > 1 or mesh.library is not None or mesh.is_editmode:
+            continue                # in Edit Mode (the artist went back to it) the edit-mesh would overwrite it
         attributes = mesh.color_attributes
         if mesh.name not in saved:
             active = attributes.active_color

@@ -381,7 +381,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         # only their materials are read anew, without subdividing or refining again.
         patches, initial = recoloured(reuse.patches, checked), reuse.elements["initial"]
     else:
-        patches = subdivide(checked, settings.patch_size, settings.memory_budget)
+        patches = subdivide(checked, settings.patch_size, settings.memory_budget, progress)
         initial = len(patches)
     result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
                             time.perf_counter() - clock, preview)
@@ -423,6 +423,8 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     key = cache_key(patches, settings.form_factors, kind)
     same = reuse is not None and reuse.key == key and reuse.settings.reciprocity == settings.reciprocity
     geometry = reuse.geometry.recoloured(patches) if same else PatchGeometry(patches)
+    if progress is not None:
+        progress("patches", 1, 1)             # the patches and their ray tracer are made; a cancel stops here
     faces = lighting.face_emitters(checked)
     exact_faces = faces if faces is not None else AreaEmitters.none()
     # Emissive faces are integrated exactly for display always, and for the patches too by

@@ -11,6 +11,9 @@ of them separates the two, so each piece sees what its own place sees.
 
 from __future__ import annotations
 
+import time
+from typing import Callable
+
 import numpy as np
 
 from .polygons import convex_faces, triangulate
@@ -23,10 +26,16 @@ PARALLEL = 0.999
 # Pieces of less than this share of their patch's area are not kept apart (slivers of
 # rounding where an outline runs along a patch edge).
 SLIVER = 1e-6
+# The cutting tells ``progress`` how far it is at most this often (seconds): each call is
+# where a cancelled bake stops, so no longer than this passes between two.
+REPORT_SECONDS = 0.05
+# Pieces × outlines whose bounds are compared at once (bytes of booleans, twice).
+MEETS_CELLS = 1 << 22
 
 
 def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndarray,
-                      checked: CheckedScene, patch_size: float):
+                      checked: CheckedScene, patch_size: float,
+                      progress: Callable[[str, int, int], None] | None = None):
     """The front pieces of a subdivision, cut along the outlines of contacting faces.
 
     Parameters
@@ -35,6 +44,9 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
         interpolated along with it (texture coordinates); a triangle repeats its last
     face : (k,) int64, the scene face of each piece; is_triangle : (k,) bool
     checked : the scene; patch_size : metres
+    progress : called as progress("patches", done, total) over the receiving faces
+        searched, then over the pieces cut, at most every REPORT_SECONDS; what it raises
+        (a cancelled bake) stops the cutting
 
     Returns
     -------
@@ -42,29 +54,50 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
     each cut one replaced by its parts (quads and triangles);
     covered : (k',) bool, the pieces under an outline
     """
-    covers = _covers(checked, GAP_SHARE * patch_size)
+    covers = _covers(checked, GAP_SHARE * patch_size, progress)
     covered = np.zeros(len(face), bool)
     if not covers:
         return pieces, face, is_triangle, covered
-    out_pieces, out_face, out_covered = [], [], []
-    kept = np.ones(len(face), bool)
+    # Only pieces whose bounds meet an outline's can be cut or lie under it: the others
+    # stay as they are without a polygon clipped (a floor of a million pieces under one box).
+    work = []
     for receiver, outlines in covers.items():
         frame = _plane_frame(checked.normals[receiver])
         flat_outlines = [_counter_clockwise(outline @ frame.T) for outline in outlines]
-        for index in np.flatnonzero(face == receiver):
-            polygon = pieces[index, :3 if is_triangle[index] else 4]
-            parts = _cut(polygon, flat_outlines, frame)
-            if len(parts) == 1:
-                covered[index] = _under(parts[0], flat_outlines, frame)
-                continue
-            kept[index] = False
-            area = _area(polygon[:, :3] @ frame.T)
-            for part in parts:
-                under = _under(part, flat_outlines, frame)
-                for small in _as_patches(part, frame, SLIVER * area):
-                    out_pieces.append(small)
-                    out_face.append(receiver)
-                    out_covered.append(under)
+        outline_low = np.array([o.min(axis=0) for o in flat_outlines])
+        outline_high = np.array([o.max(axis=0) for o in flat_outlines])
+        indices = np.flatnonzero(face == receiver)
+        step = max(1, MEETS_CELLS // len(flat_outlines))
+        for start in range(0, len(indices), step):                       # (rows, outlines) at a time
+            if progress is not None:
+                progress("patches", 0, 1)
+            rows = indices[start:start + step]
+            flat = pieces[rows, :, :3] @ frame.T                           # (rows, 4, 2)
+            low, high = flat.min(axis=1), flat.max(axis=1)
+            slack = 1e-9 * max(1.0, float(np.abs(flat).max(initial=0.0)))
+            meets = np.all((low[:, None] <= outline_high[None] + slack)
+                           & (high[:, None] >= outline_low[None] - slack), axis=2)
+            for row in np.flatnonzero(meets.any(axis=1)):
+                work.append((receiver, frame, rows[row], [flat_outlines[k] for k in np.flatnonzero(meets[row])]))
+    out_pieces, out_face, out_covered = [], [], []
+    kept = np.ones(len(face), bool)
+    tick = _ticks(progress, len(work))
+    for done, (receiver, frame, index, flat_outlines) in enumerate(work):
+        tick(done)
+        polygon = pieces[index, :3 if is_triangle[index] else 4]
+        parts = _cut(polygon, flat_outlines, frame)
+        if len(parts) == 1:
+            covered[index] = _under(parts[0], flat_outlines, frame)
+            continue
+        kept[index] = False
+        area = _area(polygon[:, :3] @ frame.T)
+        for part in parts:
+            under = _under(part, flat_outlines, frame)
+            for small in _as_patches(part, frame, SLIVER * area):
+                out_pieces.append(small)
+                out_face.append(receiver)
+                out_covered.append(under)
+    tick(len(work), last=True)
     if not out_pieces:
         return pieces, face, is_triangle, covered
     triangle = np.array([len(p) == 3 for p in out_pieces])
@@ -74,9 +107,26 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
             np.concatenate([covered[kept], np.array(out_covered, bool)]))
 
 
-def _covers(checked: CheckedScene, gap: float) -> dict[int, list[np.ndarray]]:
+def _ticks(progress, total: int):
+    """tick(done) calling progress("patches", done, total) at most every REPORT_SECONDS,
+    and always for the last one (last=True)."""
+    if progress is None:
+        return lambda done, last=False: None
+    shown = [-np.inf]
+
+    def tick(done: int, last: bool = False) -> None:
+        now = time.perf_counter()
+        if last or now - shown[0] >= REPORT_SECONDS:
+            progress("patches", done, max(total, 1))
+            shown[0] = now
+
+    return tick
+
+
+def _covers(checked: CheckedScene, gap: float, progress=None) -> dict[int, list[np.ndarray]]:
     """For each face that something rests on or hangs off: the outlines, (m, 3) each, of
-    the faces within ``gap`` in front of it (or behind a two-sided one), nearly parallel."""
+    the faces within ``gap`` in front of it (or behind a two-sided one), nearly parallel;
+    ``progress`` hears how many faces were searched."""
     scene, normals = checked.scene, checked.normals
     usable = np.flatnonzero(checked.usable)
     starts, corners, vertices = scene.face_starts, scene.corner_vertices, scene.vertices
@@ -99,9 +149,12 @@ def _covers(checked: CheckedScene, gap: float) -> dict[int, list[np.ndarray]]:
         order = members[np.argsort(offset[members], kind="stable")]
         by_key[tuple(keys[order[0]])] = (order, offset[order])
     found: dict[int, list[np.ndarray]] = {}
+    tick, searched = _ticks(progress, len(usable)), 0
     for key, (order, sorted_offset) in by_key.items():
         opposite = by_key.get(key[:3] + (-key[3],))
         for i, here in zip(order, sorted_offset):
+            tick(searched)
+            searched += 1
             # The same way round: strictly off the plane (a coplanar face is a neighbour);
             # the other way round: touching counts (a box's bottom on the floor).
             ranges = [(order, sorted_offset, here + tiny, here + gap + tiny),
@@ -165,7 +218,7 @@ def _under(polygon: np.ndarray, outlines: list[np.ndarray], frame: np.ndarray) -
     """Whether a part (wholly inside or outside each outline) lies under one: its centroid."""
     centre = polygon[:, :3].mean(axis=0) @ frame.T
     for flat in outlines:
-        edges = np.roll(flat, -1, axis=0) - flat
+        edges = np.concatenate([flat[1:], flat[:1]]) - flat
         if np.all(edges[:, 0] * (centre[1] - flat[:, 1]) - edges[:, 1] * (centre[0] - flat[:, 0]) >= 0):
             return True
     return False
@@ -221,8 +274,10 @@ def _as_patches(polygon: np.ndarray, frame: np.ndarray, least: float) -> list[np
 
 
 def _signed_area(flat: np.ndarray) -> float:
+    # The shoelace with the wrap-around term apart: np.roll costs more than the sum on a
+    # polygon of a few corners, and this runs for every part of every cut piece.
     x, y = flat[:, 0], flat[:, 1]
-    return 0.5 * float(x @ np.roll(y, -1) - y @ np.roll(x, -1))
+    return 0.5 * float(x[:-1] @ y[1:] - y[:-1] @ x[1:] + x[-1] * y[0] - y[-1] * x[0])
 
 
 def _area(flat: np.ndarray) -> float:

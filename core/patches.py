@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 
@@ -194,7 +195,8 @@ def _map_square(c: np.ndarray, is_triangle: np.ndarray, uv: np.ndarray) -> np.nd
     return np.where(is_triangle[:, None], tri, quad)
 
 
-def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = None) -> Patches:
+def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = None,
+              progress: Callable[[str, int, int], None] | None = None) -> Patches:
     """Cut every usable face into patches whose edges are at most about ``patch_size``.
 
     Convex quads become grids of quads, everything else triangles split k×k; patches are
@@ -203,7 +205,14 @@ def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = Non
 
     Patches that could not fit in ``budget`` bytes (None: the memory free now) are counted
     first and refused (:func:`check_count`), before any array of them is made.
+
+    ``progress`` hears progress("patches", done, total) between the steps and during the
+    contact cutting; what it raises (a cancelled bake) stops the subdivision there.
     """
+    def step() -> None:
+        if progress is not None:
+            progress("patches", 0, 1)
+
     if not np.isfinite(patch_size) or patch_size <= 0:
         raise SceneError(f"patch size must be a positive length in metres, got {patch_size}")
     scene = checked.scene
@@ -233,6 +242,7 @@ def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = Non
     m = cuts(along, patch_size)
     n = cuts(across, patch_size)
     for mm, nn in set(zip(m.tolist(), n.tolist())):
+        step()
         chosen = (m == mm) & (n == nn)
         weights = _grid_weights(mm, nn)                        # (mm*nn, 4, 4)
         pts = np.einsum("gck,fkd->fgcd", weights, quads[chosen])  # (faces, mm*nn, 4, 5)
@@ -243,6 +253,7 @@ def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = Non
     if len(tri_corner):
         k = cuts(longest, patch_size)
         for kk in np.unique(k):
+            step()
             chosen = k == kk
             weights = _triangle_weights(int(kk))                 # (kk*kk, 3, 3)
             pts = np.einsum("gck,fkd->fgcd", weights, tris[chosen])
@@ -253,7 +264,9 @@ def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = Non
     front = np.concatenate(pieces)
     face = np.concatenate(piece_face).astype(np.int64)
     is_triangle = np.concatenate(piece_tri)
-    front, face, is_triangle, covered = split_at_contacts(front, face, is_triangle, checked, patch_size)
+    step()
+    front, face, is_triangle, covered = split_at_contacts(front, face, is_triangle, checked, patch_size, progress)
+    step()
     return _with_back_sides(checked, front, face, is_triangle, covered)
 
 

@@ -66,7 +66,8 @@ def run_modal(operator, context, until: float = 300.0, escape_after_progress: bo
     while time.perf_counter() < deadline:
         if escape_after_progress and job.running is not None and job.running.progress.stage == "form_factors" \
                 and job.running.progress.done > 0:
-            return operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="ESC"))
+            escape_after_progress = False       # Esc; the polls go on until the worker thread has stopped
+            assert operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="ESC")) == {"RUNNING_MODAL"}
         outcome = operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="TIMER"))
         if outcome != {"RUNNING_MODAL"}:
             return outcome
@@ -285,7 +286,8 @@ def test_the_live_preview_shows_the_light_so_far_and_is_gone_after(cornell):
     preview = np.empty(len(floor.loops) * 4, np.float32)
     floor.color_attributes["Goral Preview"].data.foreach_get("color", preview)
     assert preview.reshape(-1, 4)[:, :3].max() > 0                 # lit already
-    assert operators.GORAL_OT_bake.modal(operator, bpy.context, SimpleNamespace(type="ESC")) == {"CANCELLED"}
+    assert operators.GORAL_OT_bake.modal(operator, bpy.context, SimpleNamespace(type="ESC")) == {"RUNNING_MODAL"}
+    assert run_modal(operator, bpy.context) == {"CANCELLED"}        # once the worker thread has stopped
     assert attributes(cornell) == before and floor.color_attributes.active_color_name == active_before
     cornell.goral.quality = "DRAFT"
     operator = FakeOperator()
