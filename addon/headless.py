@@ -75,6 +75,7 @@ class BakeOptions:
     tls_dir: Path | None = None
     timeout: float = 60.0
     worker_memory: str = "4GiB"                    # per worker of a local farm
+    farm_always: bool | None = None                # None: a farm for every stage once --workers or --scheduler is given
     on_farm_loss: str = "local"                    # finish here when the farm is lost, or "fail"
     quiet: bool = False                            # Blender's own lines on stdout kept out too
 
@@ -229,7 +230,7 @@ def runner(options: BakeOptions, announce=None):
     from ..farm.session import OnDemandFarm
 
     return OnDemandFarm(options.scheduler, options.workers, options.tls_dir, options.timeout,
-                        options.worker_memory, options.on_farm_loss, announce)
+                        options.worker_memory, options.on_farm_loss, announce, always=options.farm_always)
 
 
 def _stage_done(progress, stage: str) -> None:

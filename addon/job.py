@@ -91,6 +91,11 @@ def prepare(context: bpy.types.Context) -> Prepared:
         if not any(o.original is not None and o.original.name in receivers for o in exported.objects):
             raise GoralError(_no_mesh_selected(context.selected_objects))
     if scene.goral.changed_only:
+        from .messages import changed_only_note
+
+        note = changed_only_note(scene)          # every object, said in the bake's warnings
+        if note is not None:
+            exported.warnings.append(note)
         edited_ones = changed_receivers(scene)
         if edited_ones is not None:
             receivers = edited_ones if receivers is None else receivers & edited_ones
@@ -240,6 +245,7 @@ class BakeJob:
                                         progress=self._tick, cache=self.prepared.cache, reuse=self.reuse,
                                         preview=self._preview if self.live else None)
             result.warnings.extend(notes)
+            self.farm_skipped = getattr(run, "started", None) is False     # Local Workers that would not pay
             if self._stop.is_set():
                 raise Cancelled
             self._messages.put(("done", result))

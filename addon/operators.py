@@ -15,6 +15,7 @@ from ..core.errors import GoralError
 from . import hookup, job, modes
 from .headless import view_settings
 from .lights import export_camera
+from .messages import in_panel_words, render_view_unavailable, resolve_unavailable
 from . import writeback
 from .writeback import IRRADIANCE, RADIANCE
 
@@ -96,7 +97,10 @@ class GORAL_OT_resolve(BakeSteps, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return job.reusable(context.scene) is not None
+        why = resolve_unavailable(context.scene)
+        if why is not None:
+            cls.poll_message_set(why)
+        return why is None and job.reusable(context.scene) is not None
 
     def reuse(self, context):
         return job.reusable(context.scene)
@@ -127,7 +131,10 @@ class GORAL_OT_render_view(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return job.last is not None and job.last.result is not None
+        why = render_view_unavailable(context.scene)
+        if why is not None:
+            cls.poll_message_set(why)
+        return why is None
 
     def execute(self, context):
         work = job.last
@@ -145,7 +152,7 @@ class GORAL_OT_render_view(bpy.types.Operator):
             image = render.render(result.geometry, result.node_irradiance, result.checked.scene.sky, camera,
                                   aa=work.prepared.aa, direct=result.pixel_direct()) * job.exposure_scale(scene)
         except GoralError as error:
-            self.report({"ERROR"}, str(error))
+            self.report({"ERROR"}, in_panel_words(str(error)))
             return {"CANCELLED"}
         shown = _image_datablock(image)
         for area in context.screen.areas if context.screen else ():
@@ -254,7 +261,7 @@ def _prepare(operator, context) -> job.Prepared | None:
         with modes.object_mode(context):    # read in Object Mode: Edit Mode's edits flushed to the meshes
             return job.prepare(context)
     except GoralError as error:
-        operator.report({"ERROR"}, str(error))
+        operator.report({"ERROR"}, in_panel_words(str(error)))
         return None
 
 
@@ -283,7 +290,7 @@ def _ended(operator, context, work: job.BakeJob, messages: list) -> set:
         operator.report({"WARNING"}, "bake cancelled: nothing in the scene was changed")
         return {"CANCELLED"}
     if kind == "error":
-        operator.report({"ERROR"}, value)
+        operator.report({"ERROR"}, in_panel_words(value))
         return {"CANCELLED"}
     if kind == "crash":
         summary, trace = value
@@ -294,13 +301,15 @@ def _ended(operator, context, work: job.BakeJob, messages: list) -> set:
     work.scene_name = context.scene.name
     count, warnings = job.apply(work.prepared, value)
     for message in warnings:
-        operator.report({"WARNING"}, message)
+        operator.report({"WARNING"}, in_panel_words(message))
     job.last = work
     job.forget_changes()
     if context.scene.goral.show_colours:
         _show_attribute_colours(context)
     seconds = time.perf_counter() - work.progress.started
     reused = " (form factors kept)" if value.cache_status == "reused" else ""
+    if getattr(work, "farm_skipped", False):
+        reused += " (ran in Blender: too small for Local Workers to pay for their start)"
     operator.report({"INFO"}, f"baked {len(value.patches)} patches into {count} objects in {seconds:.1f} s{reused}")
     return {"FINISHED"}
 

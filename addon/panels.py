@@ -5,6 +5,10 @@ from __future__ import annotations
 import bpy
 
 from . import job, preflight
+from .messages import changed_only_note, render_view_unavailable, resolve_unavailable
+
+# A problem's icon by its level, as Blender's own reports show them.
+ICONS = {"ERROR": "CANCEL", "WARNING": "ERROR", "INFO": "INFO"}
 
 
 class RenderPanel:
@@ -39,23 +43,29 @@ class GORAL_PT_radiosity(RenderPanel, bpy.types.Panel):
             row = layout.row(align=True)
             row.scale_y = 1.5
             row.operator("goral.bake", icon="RENDER_STILL")
-            if job.reusable(context.scene) is not None:
-                resolve = row.row(align=True)
-                resolve.alert = job.edited                # lights up after colour or light edits
-                resolve.operator("goral.resolve", icon="FILE_REFRESH")
+            resolve = row.row(align=True)
+            why = resolve_unavailable(context.scene)
+            resolve.enabled = why is None
+            resolve.alert = why is None and job.edited     # lights up after colour or light edits
+            resolve.operator("goral.resolve", icon="FILE_REFRESH")
+            if why is not None:
+                layout.label(text=why, icon="INFO")
         column = layout.column()
         column.enabled = work is None
         column.prop(settings, "quality")
         column.prop(settings, "patch_size")
         column.prop(settings, "selected_only")
         column.prop(settings, "changed_only")
+        note = changed_only_note(context.scene)
+        if note is not None:
+            column.label(text=note, icon="ERROR")
         if work is None:
             found = preflight.check(context)
             box = layout.box()
             box.label(text=f"About {found.patches:,} patches, {_size(found.memory)}, {found.seconds:.0f} s "
                            f"({found.method})", icon="INFO")
             for level, message in found.problems:
-                box.label(text=message, icon="ERROR" if level == "ERROR" else "INFO")
+                box.label(text=message, icon=ICONS.get(level, "INFO"))
 
 
 def _size(size: int) -> str:
@@ -74,8 +84,13 @@ class GORAL_PT_radiosity_output(RenderPanel, bpy.types.Panel):
         layout.prop(settings, "use_cache")
         layout.operator("goral.before_after", icon="SPLIT_HORIZONTAL")
         row = layout.row(align=True)
-        row.operator("goral.render_view", icon="IMAGE")
+        view = row.row(align=True)
+        why = render_view_unavailable(context.scene)
+        view.enabled = why is None
+        view.operator("goral.render_view", icon="IMAGE")
         row.operator("goral.clear", icon="TRASH")
+        if why is not None:
+            layout.label(text=why, icon="INFO")
         row = layout.row(align=True)
         row.operator_menu_enum("goral.hook_up", "mode", icon="NODE_MATERIAL")
         row.operator("goral.unhook", text="", icon="X")

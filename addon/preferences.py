@@ -13,6 +13,7 @@ from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..core.cache import DEFAULT_LIMIT
 from ..core.errors import FarmError, GoralError
+from .messages import in_panel_words
 
 # The add-on's module name: "bl_ext.<repository>.goral" as an extension, "goral" when
 # registered from the package directly (tests, scripts).
@@ -20,8 +21,10 @@ ADDON = sys.modules[__package__.rpartition(".")[0]].addon_name
 
 FARMS = [
     ("HERE", "In Blender", "Run the bake's jobs inside Blender, in a thread beside the interface"),
-    ("LOCAL", "Local Workers", "Run the heavy stages on worker processes on this computer, started for "
-                               "each bake and stopped after it (about a second to start)"),
+    ("LOCAL", "Local Workers", "Run the heavy stages on worker processes on this computer, started for a "
+                               "bake big enough to pay for their start (seconds: 8–10 s measured on 2 busy cores; "
+                               "the command line's rule: 16 form-factor or gather jobs) and stopped after "
+                               "it; smaller bakes run in Blender, and the bake's report says so"),
     ("REMOTE", "Remote Farm", "Send the jobs to a Dask scheduler started with `goral scheduler`, "
                               "whose workers run the same Goral"),
 ]
@@ -67,6 +70,8 @@ class GoralPreferences(bpy.types.AddonPreferences):
             layout.operator("goral.test_farm", icon="LINKED")
         layout.prop(self, "cache_folder")
         layout.prop(self, "cache_limit", text="Cache Size (GiB)")
+        row = layout.row()
+        row.operator("goral.clear_cache", icon="TRASH", text=f"Clear Cache ({cache_text(context)})")
 
 
 def get(context=None) -> GoralPreferences | None:
@@ -86,8 +91,10 @@ def farm_options(context=None) -> dict:
         from ..core.bake import usable_cores
 
         check_bundled_farm()
+        # A farm only for a stage with jobs enough to pay for its start, as the command line
+        # does by default (farm/session.py OnDemandFarm, FARM_MIN_JOBS); the rest runs here.
         return {"workers": prefs.local_workers or usable_cores(), "scheduler": None, "tls_dir": None,
-                "worker_memory": f"{prefs.worker_memory:g}GiB"}
+                "worker_memory": f"{prefs.worker_memory:g}GiB", "farm_always": False}
     from ..farm.addresses import PREFERENCES, check_scheduler, parse_scheduler
 
     address = prefs.scheduler.strip()
@@ -151,10 +158,10 @@ class GORAL_OT_test_farm(bpy.types.Operator):
                 workers = client.scheduler_info()["workers"]
                 versions = client.run(code_fingerprint)
         except GoralError as error:
-            self.report({"ERROR"}, str(error))
+            self.report({"ERROR"}, in_panel_words(str(error)))
             return {"CANCELLED"}
         except OSError as error:
-            self.report({"ERROR"}, f"the scheduler answered, but asking its workers failed: {error}")
+            self.report({"ERROR"}, in_panel_words(f"the scheduler answered, but asking its workers failed: {error}"))
             return {"CANCELLED"}
         mine = code_fingerprint()
         for address, info in sorted(workers.items()):
@@ -192,5 +199,39 @@ def _farm_client(options: dict):
             client.close()
 
 
-classes = (GoralPreferences, GORAL_OT_test_farm)
+def cache_text(context=None) -> str:
+    """The form-factor cache's size and folder, as the preferences show it."""
+    from ..core.cache import FormFactorCache
+
+    try:
+        info = FormFactorCache(**cache_options(context)).info()
+    except (GoralError, OSError):
+        return "unreadable"
+    size = info["bytes"]
+    shown = f"{size / 2 ** 30:.1f} GiB" if size >= 2 ** 30 else f"{size / 2 ** 20:.0f} MiB"
+    return f"{shown} in {info['entries']} files"
+
+
+class GORAL_OT_clear_cache(bpy.types.Operator):
+    """Delete every form-factor file in the cache folder (bakes compute them again); the folder
+    stays where it is, for the next bake"""
+
+    bl_idname = "goral.clear_cache"
+    bl_label = "Clear Cache"
+
+    def execute(self, context):
+        from ..core.cache import FormFactorCache
+
+        try:
+            cache = FormFactorCache(**cache_options(context))
+            freed = cache.info()["bytes"]
+            removed = cache.clear()
+        except (GoralError, OSError) as error:
+            self.report({"ERROR"}, in_panel_words(f"cannot clear the form-factor cache: {error}"))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"removed {removed} form-factor files ({freed / 2 ** 20:.0f} MiB) from {cache.folder}")
+        return {"FINISHED"}
+
+
+classes = (GoralPreferences, GORAL_OT_test_farm, GORAL_OT_clear_cache)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -11,25 +11,37 @@ import bpy
 import numpy as np
 
 from ..core import methods
-from ..core.errors import SceneError
+from ..core.errors import SceneError, name_list
 from ..core.formfactors import FormFactorSettings
 from ..core.patches import count
 from .export import MAX_FACE_CORNERS
 from .headless import QUALITY
 from .lights import hidden_from_render
+from .messages import in_panel_words
 
 GEOMETRY = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
-# The estimate of a bake's time before it starts, from the six sample scenes at Medium in
-# one process on 2 cores (bench/preflight.py, docs/results/preflight.json, 2026-12-18):
-# - a pass casts 1.15–2.45 times its patches' form-factor and gather rays (shadow rays for
-#   direct light and the gather's nodes come on top), about 1.5 for most scenes;
-# - everything but the export, the solve included, came to 1.6–2.5 M rays per core-second;
-#   1.7 M leaves room for an artist's Blender doing other work meanwhile;
-# - what is left (export, write-back) is a fraction of a second, but for node set-ups that
-#   Cycles evaluates into light maps (5.5 s for node_room), which this leaves out.
+# The estimate of a bake's time from the click to the colours (Terms.row): fitted by
+# `bench/preflight.py --fit` on the six sample scenes at Draft and Medium, baked through
+# the add-on on 2 cores (docs/results/preflight.json), checked on four scenes not fitted:
+# - a pass casts about 1.5 times its patches' form-factor and gather rays (the gather's
+#   nodes, one per patch corner, are about as many as the patches), plus ~20 shadow rays
+#   a patch and light;
+# - besides the rays, a bake costs per patch (cutting faces, contacts, the solve's set-up)
+#   whatever the quality: why Draft is barely faster than Medium when a Subdivision mesh's
+#   faces, each already smaller than a patch, make most of the patches; per evaluated
+#   face (export and write-back); per patch and object (the cuts along contacts); and
+#   seconds per object whose materials Cycles evaluates first (node set-ups).
 RAYS_PER_PASS = 1.5
-RAYS_PER_CORE_SECOND = 1.7e6
-FIXED_SECONDS = 0.5
+SHADOW_RAYS_PER_LIGHT = 20.0
+RAYS_PER_CORE_SECOND = 1.0e6
+SECONDS_PER_PATCH = 1.6e-4
+SECONDS_PER_FACE = 1.1e-4
+SECONDS_PER_PATCH_OBJECT = 1.8e-5
+CYCLES_SECONDS_PER_OBJECT = 5.8
+FIXED_SECONDS = 0.3
+# Local Workers' start to their first job, when they start (bench/ui.py --local-workers:
+# 7.8–10.2 s on 2 busy cores, docs/results/ui_local_workers.json).
+FARM_START_SECONDS = 8.0
 
 
 @dataclass(frozen=True)
@@ -37,13 +49,14 @@ class Preflight:
     """patches : about how many (both sides of two-sided faces); memory : bytes the bake
     would take by the method it would use; method : that method; seconds : about how long
     it would take in Blender; problems : (level, message) with level "ERROR" (the bake
-    would refuse) or "WARNING"."""
+    would refuse) or "WARNING"; terms : what ``seconds`` was estimated from."""
 
     patches: int
     memory: int
     method: str
     seconds: float
     problems: tuple
+    terms: Terms | None = None
 
 
 _kept: dict = {}
@@ -67,28 +80,31 @@ def check(context) -> Preflight:
 def _look(scene, depsgraph) -> Preflight:
     problems = []
     objects = [o for o in scene.objects if o.type in GEOMETRY]
-    rendered = [o for o in objects if not o.hide_render]
-    hidden = sorted(o.name for o in objects if o.hide_render and o.visible_get())
-    if hidden:
-        problems.append(("WARNING", f"shown in the viewport but disabled in renders, so not baked: "
-                                    f"{', '.join(hidden[:5])}{' …' if len(hidden) > 5 else ''} "
-                                    "(enable them in Outliner → Restrict Toggles → Render)"))
+    left_out = left_out_of_render(scene, objects)
+    rendered = [o for o in objects if o.name not in left_out]
+    if left_out:
+        problems.append(("WARNING", left_out_text(left_out)))
     linked = sorted(o.name for o in rendered if o.type == "MESH" and o.data.library is not None)
     if linked:
-        problems.append(("ERROR", f"library-linked meshes cannot take colours: {', '.join(linked)} "
+        problems.append(("ERROR", f"library-linked meshes cannot take colours: {name_list(linked)} "
                                   "(Object → Relations → Make Local)"))
+    sharing = shared_meshes(rendered)
+    if sharing:
+        problems.append(("WARNING", f"{name_list(sharing)} share{'s' if len(sharing) == 1 else ''} a mesh with "
+                                    "another object: the bake gives each its own copy of the mesh, since "
+                                    "they are lit differently (linked duplicates become single-user)"))
     missing = sorted(image.name for image in bpy.data.images if image.source == "FILE" and image.users
                      and not image.packed_file and not _exists(image))
     if missing:
         problems.append(("WARNING", f"image files not found, baked with the base colour instead: "
-                                    f"{', '.join(missing)} (File → External Data → Find Missing Files)"))
+                                    f"{name_list(missing)} (File → External Data → Find Missing Files)"))
     if not rendered:
         problems.append(("ERROR", "nothing to bake: add a mesh, or enable the hidden ones for render"))
     if not _lit(scene, rendered):
         problems.append(("ERROR", "nothing lights the scene: add a light, an emissive material or a "
                                   "world colour"))
     preset = QUALITY[scene.goral.quality.lower()]
-    sizes = face_sizes(depsgraph)
+    sizes = face_sizes(depsgraph, as_rendered=rendered)
     patch = sizes.patch_size(scene.goral.patch_size or None, preset)
     counted = sizes.count(patch)
     patches = int(min(counted, 2**62))
@@ -102,9 +118,129 @@ def _look(scene, depsgraph) -> Preflight:
         problems.append(("ERROR", f"{error} (raise Patch Size or lower the Quality)"))
     from ..core.bake import usable_cores
 
-    rays = RAYS_PER_PASS * patches * (preset["rays"] + preset["gather"]) * (1 + preset["refine"])
-    seconds = FIXED_SECONDS + rays / (RAYS_PER_CORE_SECOND * usable_cores())
-    return Preflight(patches, memory, method, seconds, tuple(problems))
+    lamps = [o for o in scene.objects if o.type == "LIGHT"]
+    terms = Terms(patches, sizes.faces, len(lamps) - len(left_out_of_render(scene, lamps)),
+                  sum(1 for o in rendered if o.type in GEOMETRY), cycles_evaluated(rendered))
+    seconds = estimate_seconds(terms, preset, usable_cores(), _farm_starts(patches, preset, method))
+    return Preflight(patches, memory, method, seconds,
+                     tuple((level, in_panel_words(message)) for level, message in problems), terms)
+
+
+@dataclass(frozen=True)
+class Terms:
+    """What a bake's time grows with: patches (the pre-flight's count), evaluated faces,
+    lights, objects (the cuts along contacts pair them) and objects whose colours Cycles
+    evaluates (materials Goral does not read itself)."""
+
+    patches: int
+    faces: int
+    lights: int
+    objects: int
+    cycles_objects: int
+
+    def row(self, preset: dict, cores: int) -> list[float]:
+        """The model's terms, multiplied by FIXED_SECONDS, SECONDS_PER_PATCH,
+        SECONDS_PER_FACE, 1 / RAYS_PER_CORE_SECOND, SECONDS_PER_PATCH_OBJECT and
+        CYCLES_SECONDS_PER_OBJECT."""
+        passes = 1 + preset["refine"]
+        rays = (RAYS_PER_PASS * self.patches * (preset["rays"] + preset["gather"]) * passes
+                + SHADOW_RAYS_PER_LIGHT * self.patches * max(self.lights, 1) * passes)
+        return [1.0, self.patches, self.faces, rays / max(cores, 1), self.patches * self.objects,
+                self.cycles_objects]
+
+
+def estimate_seconds(terms: Terms, preset: dict, cores: int, farm: bool = False) -> float:
+    """About how long a bake takes from the click to the colours, at a quality preset."""
+    weights = [FIXED_SECONDS, SECONDS_PER_PATCH, SECONDS_PER_FACE, 1 / RAYS_PER_CORE_SECOND,
+               SECONDS_PER_PATCH_OBJECT, CYCLES_SECONDS_PER_OBJECT]
+    return (sum(w * t for w, t in zip(weights, terms.row(preset, cores)))
+            + (FARM_START_SECONDS if farm else 0.0))
+
+
+def cycles_evaluated(objects) -> int:
+    """How many objects have a material whose colours Cycles evaluates before the bake."""
+    from .materials import _read_material
+
+    read: dict = {}
+
+    def needs(material) -> bool:
+        if material is None:
+            return False
+        if material.name not in read:
+            surface = _read_material(material)
+            read[material.name] = surface.cycles_colour is not None or surface.cycles_emission
+        return read[material.name]
+
+    return sum(1 for o in objects if any(needs(slot.material) for slot in getattr(o, "material_slots", ())))
+
+
+def _farm_starts(patches: int, preset: dict, method: str) -> bool:
+    """Whether the preferences' farm would start for this bake (Local Workers: only when
+    the form factors have jobs enough to pay, as farm/session.py decides)."""
+    from . import preferences
+
+    prefs = preferences.get()
+    if prefs is None or prefs.farm == "HERE":
+        return False
+    if prefs.farm == "REMOTE":
+        return True
+    from ..core.formfactors import rows_per_block
+    from ..farm.session import FARM_MIN_JOBS
+
+    count = max(patches, 1)
+    settings = FormFactorSettings(method="hemisphere" if method == "sparse" else "analytic",
+                                  samples=preset["samples"], rays=preset["rays"])
+    return -(-count // rows_per_block(count, settings)) >= FARM_MIN_JOBS
+
+
+def left_out_of_render(scene, objects) -> dict:
+    """The objects a bake leaves out, as the render does (name: why): disabled in renders,
+    or only in collections excluded from the view layer or disabled in renders. Objects
+    hidden in the viewport only are baked."""
+    layer = bpy.context.view_layer if bpy.context.view_layer.name in scene.view_layers else scene.view_layers[0]
+    excluded, disabled = set(), set()
+
+    def walk(layer_collection, off: bool, off_render: bool):
+        collection = layer_collection.collection
+        off = off or layer_collection.exclude
+        off_render = off_render or collection.hide_render
+        (excluded if off else disabled if off_render else set()).add(collection.name)
+        for child in layer_collection.children:
+            walk(child, off, off_render)
+
+    walk(layer.layer_collection, False, False)
+    kept = {}
+    for obj in objects:
+        if obj.hide_render:
+            kept[obj.name] = "disabled in renders"
+            continue
+        homes = [c.name for c in obj.users_collection]
+        if homes and all(name in excluded | disabled for name in homes):
+            kept[obj.name] = ("in a collection excluded from the view layer" if all(n in excluded for n in homes)
+                              else "in a collection disabled in renders")
+    return kept
+
+
+def left_out_text(left_out: dict) -> str:
+    fixes = {"disabled in renders": "Outliner → Restrict Toggles → Disable in Renders",
+             "in a collection excluded from the view layer": "tick the collection's checkbox in the Outliner",
+             "in a collection disabled in renders": "the collection's camera icon in the Outliner"}
+    parts = []
+    for why, fix in fixes.items():
+        names = sorted(name for name, reason in left_out.items() if reason == why)
+        if names:
+            parts.append(f"{why}: {name_list(names)} ({fix})")
+    return "left out of the bake, as of the render: " + "; ".join(parts)
+
+
+def shared_meshes(rendered) -> list[str]:
+    """The objects that will get their own copy of a mesh they share (all but the first of
+    each mesh, as writeback makes them single-user)."""
+    by_mesh: dict = {}
+    for obj in rendered:
+        if obj.type == "MESH" and obj.data.library is None:
+            by_mesh.setdefault(obj.data.name, []).append(obj.name)
+    return sorted(name for names in by_mesh.values() for name in sorted(names)[1:])
 
 
 @dataclass(frozen=True)
@@ -119,10 +255,12 @@ class FaceSizes:
         matrix determinant (exact for a uniform scale); 2 for two-sided, 1 with Backface
         Culling on; how many instances share them
     diagonal : the scene's bounding-box diagonal (what a quality's patch size is a share of)
+    faces : how many faces the groups measure, every instance counted
     """
 
     groups: tuple
     diagonal: float
+    faces: int = 0
 
     def patch_size(self, asked: float | None, preset: dict) -> float:
         """The patch size a bake uses: ``asked`` (scene units), else the preset's share of
@@ -140,27 +278,59 @@ class FaceSizes:
                    for (along, across, longest), scale, sides, instances in self.groups)
 
 
-def face_sizes(depsgraph) -> FaceSizes:
-    """The face sizes of everything a bake of ``depsgraph`` would export, read in bulk."""
+def face_sizes(depsgraph, as_rendered=None) -> FaceSizes:
+    """The face sizes of everything a bake of ``depsgraph`` would export, read in bulk.
+
+    ``as_rendered`` (the pre-flight, on the viewport's depsgraph): the objects the render
+    bakes. Those the viewport leaves out (hidden in it) are measured from their own mesh,
+    and a Subdivision modifier's levels beyond the viewport's count as the render's: each
+    level a face's four quarters, at half its size."""
     groups: dict = {}                          # (mesh, scale, sides): [its face sizes, instances]
     sizes_of: dict = {}                        # a mesh's face sizes, measured once however often instanced
     boxes = []
-    for instance in depsgraph.object_instances:
-        obj = instance.object
-        if obj.type not in GEOMETRY or hidden_from_render(instance):
-            continue
-        matrix = np.array(instance.matrix_world)
+    faces = 0
+    render = bpy.context.scene.render if as_rendered is not None else None
+
+    def add(obj, matrix, levels):
+        nonlocal faces
         sizes, box = _face_sizes(obj, sizes_of)
         boxes.append(box @ matrix[:3, :3].T + matrix[:3, 3])
         culled = [slot.material.use_backface_culling for slot in obj.material_slots if slot.material]
         # Faces are cut by their lengths in the scene: a scaled instance, by the cube root of its
         # matrix's determinant (exact for a uniform scale).
-        scale = round(abs(float(np.linalg.det(matrix[:3, :3]))) ** (1 / 3), 4)
+        scale = round(abs(float(np.linalg.det(matrix[:3, :3]))) ** (1 / 3), 4) / 2 ** levels
         key = (id(sizes), scale, 1 if culled and all(culled) else 2)
-        groups.setdefault(key, [sizes, 0])[1] += 1
+        groups.setdefault(key, [sizes, 0])[1] += 4 ** levels
+        faces += sum(len(lengths) for lengths in sizes) * 4 ** levels
+
+    seen = set()
+    for instance in depsgraph.object_instances:
+        obj = instance.object
+        if obj.type not in GEOMETRY or hidden_from_render(instance):
+            continue
+        seen.add(obj.original.name)
+        add(obj, np.array(instance.matrix_world), 0 if render is None else _levels_beyond(obj.original, render, True))
+    for obj in as_rendered or ():
+        if obj.name not in seen and obj.type in GEOMETRY:           # hidden in the viewport: baked all the same
+            add(obj, np.array(obj.matrix_world), _levels_beyond(obj, render, False))
     diagonal = float(np.linalg.norm(np.ptp(np.concatenate(boxes), axis=0))) if boxes else 0.0
     return FaceSizes(tuple((sizes, scale, sides, instances)
-                           for (_, scale, sides), (sizes, instances) in groups.items()), diagonal)
+                           for (_, scale, sides), (sizes, instances) in groups.items()), diagonal, faces)
+
+
+def _levels_beyond(obj, render, evaluated: bool) -> int:
+    """Subdivision levels the render adds to what was measured: the render's levels less
+    the viewport's (``evaluated``) or less none (an object's own mesh), Simplify included."""
+    levels = 0
+    for modifier in getattr(obj, "modifiers", ()):
+        if modifier.type != "SUBSURF" or not modifier.show_render:
+            continue
+        rendered, shown = modifier.render_levels, modifier.levels if modifier.show_viewport and evaluated else 0
+        if render.use_simplify:
+            rendered = min(rendered, render.simplify_subdivision_render)
+            shown = min(shown, render.simplify_subdivision) if evaluated else 0
+        levels += max(rendered - shown, 0)
+    return min(levels, 8)
 
 
 def _face_sizes(obj, sizes_of: dict) -> tuple[tuple, np.ndarray]:

@@ -153,15 +153,67 @@ def cancel_on_farm(folder: Path, patch_size: float) -> dict:
     return result
 
 
+def local_workers(folder: Path, patch_size: float) -> dict:
+    """Local Workers (issue 23): a 2-worker farm's start to its first job's result, and a
+    ~6k-patch Medium bake of the Cornell box In Blender, with Local Workers (a farm only
+    where it pays: here it does not) and with a farm forced for every stage (as before)."""
+    from goral.addon import preferences
+    from goral.core.bake import usable_cores
+    from goral.farm.session import farm_runner
+
+    starts = []
+    for _ in range(3):
+        clock = time.perf_counter()
+        with farm_runner(workers=usable_cores(), memory_limit="1GiB") as run:
+            run(abs, [(-1,)])
+            starts.append(time.perf_counter() - clock)
+    goral.unregister()
+    bpy.ops.preferences.addon_enable(module="goral")
+    seconds = {}
+    try:
+        prefs = preferences.get()
+        kept = preferences.farm_options
+        for name, farm, always in (("in_blender", "HERE", None), ("local_workers", "LOCAL", None),
+                                   ("farm_every_stage", "LOCAL", True)):
+            open_cornell(folder, patch_size)
+            prefs.farm, prefs.local_workers, prefs.worker_memory = farm, 0, 1.0
+            if always:
+                preferences.farm_options = lambda context=None: {**kept(context), "farm_always": True}
+            try:
+                operator = Operator()
+                clock = time.perf_counter()
+                result = modal_bake(cancel_after_form_factors=False)
+                seconds[name] = time.perf_counter() - clock
+                assert result["outcome"] == ["FINISHED"], operator.reports
+            finally:
+                preferences.farm_options = kept
+        patches = len(job.last.result.patches)
+        prefs.farm = "HERE"
+    finally:
+        bpy.ops.preferences.addon_disable(module="goral")
+        goral.register()
+    return {"farm_start_to_first_job_seconds": starts, "patches": patches, "bake_seconds": seconds}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "bench" / "ui")
     parser.add_argument("--patch-size", type=float, default=0.0141, help="metres (0.0141: ~10k patches)")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--local-workers", action="store_true",
+                        help="measure Local Workers only (their start, and a ~6k-patch bake with and without)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     goral.register()
     results = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "blender": bpy.app.version_string}
+    if args.local_workers:
+        with tempfile.TemporaryDirectory() as folder:
+            results["local_workers"] = found = local_workers(Path(folder), 0.018)
+        print(f"farm start to first job: {', '.join(f'{s:.2f}' for s in found['farm_start_to_first_job_seconds'])} s; "
+              f"{found['patches']} patches: " + ", ".join(f"{k} {v:.1f} s" for k, v in found["bake_seconds"].items()))
+        (args.out / "local_workers.json").write_text(json.dumps(results, indent=2) + "\n")
+        goral.unregister()
+        return 0
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         results["resolve"] = resolve(folder, args.patch_size, args.repeats)

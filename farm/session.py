@@ -123,12 +123,15 @@ class OnDemandFarm:
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None,
                  tls_dir: Path | None = None, timeout: float = 60.0, memory_limit: str = "4GiB",
-                 on_farm_loss: str = "local", announce=None):
+                 on_farm_loss: str = "local", announce=None, always: bool | None = None):
         if on_farm_loss not in LOSS_POLICIES:
             raise FarmError(f"unknown --on-farm-loss {on_farm_loss!r}: use one of {', '.join(LOSS_POLICIES)}")
         self.options = dict(scheduler=scheduler, workers=workers, tls_dir=tls_dir, timeout=timeout,
                             memory_limit=memory_limit)
-        self.always = scheduler is not None or workers is not None
+        # A farm for every stage when one was named (a scheduler, a worker count), unless
+        # ``always`` says otherwise: the add-on's Local Workers start only where they pay.
+        self.always = (scheduler is not None or workers is not None) if always is None else always
+        self.started = False                          # whether a farm was started or reached
         self.on_farm_loss = on_farm_loss
         self.announce = announce
         self.lost: str | None = None                  # why the farm was given up, once it was
@@ -235,6 +238,7 @@ class OnDemandFarm:
         if self._runner is None and (self.always or (heavy and len(jobs) >= FARM_MIN_JOBS)):
             self._context = farm_runner(**self.options)
             self._runner = self._context.__enter__()
+            self.started = True
         if self._runner is None:
             return run_here
         held = any(isinstance(value, Future) for job in jobs for value in job)

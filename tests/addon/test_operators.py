@@ -331,11 +331,14 @@ def goral_children() -> list[str]:
     return [line for line in found if "goral" in line]
 
 
-def test_local_workers_are_listed_bake_the_same_colours_and_are_gone_after(cornell):
+def test_local_workers_are_listed_bake_the_same_colours_and_are_gone_after(cornell, monkeypatch):
     """Preferences → Local Workers: Test Connection starts and lists them; a bake runs its
     stages on them while the UI polls, gives the colours a bake in Blender gives, and
     stops them when it ends."""
     from goral.addon import preferences
+    from goral.farm import session
+
+    monkeypatch.setattr(session, "FARM_MIN_JOBS", 1)      # this small box too: workers start where they pay
 
     assert bpy.ops.goral.bake() == {"FINISHED"}
     in_blender = attributes(cornell)
