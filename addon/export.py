@@ -121,7 +121,7 @@ def read_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Readin
         if dark and not _lit(parts, lamps, emitters, sky):
             raise SceneError(f"nothing lights the scene: {'; '.join(dark)}")
         warnings += dark
-        if _world_only(parts, lamps, emitters, sky, pending):
+        if _world_only(parts, lamps, emitters, sky, pending) and np.max(sky) < DIM_SKY:
             warnings.append(f"only the world (Background colour × strength, {np.round(sky, 3).tolist()} in "
                             f"world {scene.world.name!r}) lights the scene: no lamp, area light or emissive "
                             "material, so the bake is as dim as that sky; add a light, or raise the world's "
@@ -134,11 +134,18 @@ def read_scene(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> Readin
 
 def _nothing_to_bake(scene, faceless: list[str]) -> str:
     if faceless:
-        return (f"nothing to bake: {name_list(map(repr, faceless))} {'has' if len(faceless) == 1 else 'have'} no faces, only "
+        verb = "has" if len(faceless) == 1 else "have"
+        return (f"nothing to bake: {name_list(map(repr, faceless))} {verb} no faces, only "
                 "loose edges or vertices (Cycles renders none of them): fill faces (Edit Mode > Face > Fill), "
                 "or give them a Skin or Solidify modifier")
     return (f"scene {scene.name!r} has no mesh enabled for render: add one, or enable rendering of the hidden "
             "ones (Disable in Renders, in the Outliner)")
+
+
+# A sky of less radiance than this lighting a scene alone is worth a word: Blender's
+# default world (grey 0.05, strength 1) gives a floor of about 0.03, which looks like a
+# failed bake; a bright sky meant as the only light (an outdoor scene) is not.
+DIM_SKY = 0.2
 
 
 def _world_only(parts: list[dict], lamps, emitters, sky, pending) -> bool:
