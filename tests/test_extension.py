@@ -260,3 +260,200 @@ def test_blender_s_goral_scheduler_and_worker_commands_serve_a_bake_with_the_sam
             node.wait(timeout=30)
     assert by_blender["objects"] == by_python["objects"]              # every object's light, to the bit
     assert by_blender["rays"] == by_python["rays"] and by_blender["patches"] == by_python["patches"]
+
+
+ROUND_TRIP = r'''
+import json, sys, threading, time
+from types import SimpleNamespace
+sys.meta_path = [f for f in sys.meta_path if "editable" not in getattr(f, "__module__", "")]
+import bpy
+import numpy as np
+zip_path, scene_path, helpers = sys.argv[-3:]
+installed = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+assert sorted(installed) == ["FINISHED"], installed
+operators, job = sys.modules["goral.addon.operators"], sys.modules["goral.addon.job"]
+MODES = [m[0] for m in sys.modules["goral.addon.hookup"].MODES]
+sys.path.insert(0, helpers)
+import blends                                               # the tests' scene builder (bpy and numpy only)
+found = {"operators": operators.__file__, "modes": MODES}
+
+
+def opened():
+    bpy.ops.wm.open_mainfile(filepath=scene_path, load_ui=False)
+    scene = bpy.context.scene
+    scene.goral.quality, scene.goral.use_cache = "DRAFT", False
+    return scene
+
+
+def colours(scene):
+    out = {}
+    for obj in scene.objects:
+        if obj.type == "MESH" and "Goral" in obj.data.color_attributes:
+            data = obj.data.color_attributes["Goral"].data
+            values = np.empty(len(data) * 4, np.float32)
+            data.foreach_get("color", values)
+            out[obj.name] = values.reshape(-1, 4)[:, :3]
+    return out
+
+
+def spread(after, before):
+    """The largest change of any corner, as a share of its object's brightest corner before."""
+    assert after.keys() == before.keys(), (sorted(after), sorted(before))
+    return max(float(np.abs(after[n] - before[n]).max() / before[n].max()) for n in before)
+
+
+class Modal(SimpleNamespace):                               # the operator instance Blender would make
+    def __init__(self):
+        super().__init__(reports=[], _timer=None)
+
+    def report(self, kinds, message):
+        self.reports.append(message)
+
+
+def tick(operator, kind="TIMER"):
+    return operators.GORAL_OT_bake.modal(operator, bpy.context, SimpleNamespace(type=kind))
+
+
+def esc_when(ready):
+    """Starts the modal bake, presses Esc once ``ready(progress)``; seconds to the thread's end."""
+    operator = Modal()
+    assert operators.start(operator, bpy.context), operator.reports
+    work, deadline = job.running, time.monotonic() + 120
+    while not ready(work.progress):
+        assert time.monotonic() < deadline and work.running, work.progress
+        assert tick(operator) == {"RUNNING_MODAL"}, operator.reports
+        time.sleep(0.005)
+    clock = time.perf_counter()
+    tick(operator, "ESC")
+    work.wait(timeout=30)
+    latency = time.perf_counter() - clock
+    said = []
+    for _ in range(200):
+        outcome = tick(operator)
+        if outcome != {"RUNNING_MODAL"}:
+            break
+        time.sleep(0.02)
+    return {"latency": latency, "outcome": sorted(outcome), "said": operator.reports,
+            "alive": any(t.name == "goral-bake" and t.is_alive() for t in threading.enumerate())}
+
+
+# Bake, then each hook-up mode and two re-bakes through it: the same colours.
+scene = opened()
+assert bpy.ops.goral.bake() == {"FINISHED"}
+first = colours(scene)
+for mode in MODES:
+    assert bpy.ops.goral.hook_up(mode=mode) == {"FINISHED"}
+    assert bpy.ops.goral.bake() == {"FINISHED"} and bpy.ops.goral.bake() == {"FINISHED"}
+    found["rebake " + mode] = spread(colours(scene), first)
+    assert bpy.ops.goral.unhook() == {"FINISHED"}
+
+# Clear with the hook-up in place, then Bake.
+assert bpy.ops.goral.hook_up(mode=MODES[0]) == {"FINISHED"}
+found["clear"] = sorted(bpy.ops.goral.clear())
+found["cleared"] = sorted(colours(scene))
+found["bake after clear"] = sorted(bpy.ops.goral.bake())
+found["after clear"] = spread(colours(scene), first)
+
+# Hidden in the viewport (H, and Disable in Viewports): baked, and its shadow with it;
+# Disable in Renders leaves it out, so the floor under it changes.
+scene.objects["Short Block"].hide_set(True)
+scene.objects["Tall Block"].hide_viewport = True
+assert bpy.ops.goral.bake() == {"FINISHED"}
+found["hidden baked"] = sorted(colours(scene))
+found["hidden"] = spread(colours(scene), first)
+scene.objects["Short Block"].hide_render = True
+assert bpy.ops.goral.bake() == {"FINISHED"}
+floor = colours(scene)["Floor"]
+found["without the block"] = float(np.abs(floor - first["Floor"]).max() / first["Floor"].max())
+scene.objects["Short Block"].hide_render = False
+
+# Edit Mode: baked in Object Mode, back in Edit Mode after.
+floor = scene.objects["Floor"]
+for obj in scene.objects:
+    obj.select_set(obj is floor)
+bpy.context.view_layer.objects.active = floor
+bpy.ops.object.mode_set(mode="EDIT")
+found["edit mode bake"] = sorted(bpy.ops.goral.bake())
+found["mode after"] = bpy.context.mode
+
+# Esc pressed while the scene is read: Blender holds the key until the read ends, so the
+# bake's first event is that Esc.
+bpy.ops.object.mode_set(mode="OBJECT")
+found["esc at export"] = esc_when(lambda progress: True)
+# Esc during the contact cutting of a floor under 400 boxes (in the opened file: factory
+# settings would disable the extension).
+scene = opened()
+for obj in list(scene.objects):
+    bpy.data.objects.remove(obj)
+xs = np.linspace(-2.0, 2.0, 41)
+grid = np.stack(np.meshgrid(xs, xs), axis=-1).reshape(-1, 2)
+i, j = np.meshgrid(np.arange(40), np.arange(40))
+corner = (j * 41 + i).ravel()
+blends.mesh_object(scene, "Floor", np.column_stack([grid, np.zeros(len(grid))]),
+                   np.stack([corner, corner + 1, corner + 42, corner + 41], axis=1), blends.material("Grey"))
+cube = np.array([(x, y, z) for z in (0, 1) for y in (-0.05, 0.05) for x in (-0.05, 0.05)]) * [1, 1, 0.1]
+sides = np.array([(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)])
+points, faces = [], []
+for k in range(400):
+    turn = 0.37 * k
+    spin = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]])
+    points.append(cube @ spin.T + [-1.8 + 3.6 * (k % 20) / 19 + 0.013, -1.8 + 3.6 * (k // 20) / 19, 0.0])
+    faces.append(sides + 8 * k)
+blends.mesh_object(scene, "Boxes", np.concatenate(points), np.concatenate(faces), blends.material("Red"))
+scene.collection.objects.link(bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN")))
+scene.goral.quality, scene.goral.use_cache, scene.goral.patch_size = "DRAFT", False, 0.01
+found["esc at contacts"] = esc_when(lambda p: p.stage == "patches" and p.total > 1 and p.done > 0)
+found["contacts coloured"] = sorted(colours(scene))
+
+# A Patch Size the pre-flight refuses never starts a thread.
+scene = opened()
+scene.goral.patch_size = 1e-4
+threads = len(threading.enumerate())
+try:
+    bpy.ops.goral.bake()
+    found["refused"] = None
+except RuntimeError as error:
+    found["refused"] = str(error)
+found["threads"] = len(threading.enumerate()) - threads
+found["refused coloured"] = sorted(colours(scene))
+print("RESULT " + json.dumps(found))
+'''
+
+
+def test_the_installed_extension_s_round_trip_hook_up_clear_hidden_edit_mode_esc_and_refusal(extension_zip, tmp_path):
+    """Issue 23's round trip through the installed zip (run on both Blender lines by make
+    test): a re-bake through each Use Bake in Materials mode gives the same colours within
+    0.1 %; Clear then Bake works; viewport-hidden objects are baked and keep their shadow;
+    a bake from Edit Mode returns to it; Esc stops the worker thread within a second, at the
+    scene's reading and in the contact cutting; a refused Patch Size never starts."""
+    import os
+    import shutil
+
+    scene = tmp_path / "cornell_box.blend"
+    shutil.copy(ROOT / "sample_scenes" / "cornell_box.blend", scene)
+    user = tmp_path / "user"
+    user.mkdir()
+    done = subprocess.run([sys.executable, "-P", "-c", ROUND_TRIP, str(extension_zip), str(scene),
+                           str(ROOT / "tests" / "scenes")], capture_output=True, text=True, cwd=tmp_path,
+                          env={**os.environ, "BLENDER_USER_RESOURCES": str(user)}, timeout=900)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    assert done.returncode == 0 and lines, done.stdout[-3000:] + done.stderr[-3000:]
+    found = json.loads(lines[-1][len("RESULT "):])
+    print(json.dumps({k: v for k, v in found.items() if not k.startswith("esc")}, indent=1))
+    assert str(user) in found["operators"]                              # the installed copy ran
+    assert found["modes"] == ["PREVIEW", "EXPORT"]
+    for mode in found["modes"]:
+        assert found["rebake " + mode] < 1e-3, (mode, found["rebake " + mode])
+    assert found["clear"] == ["FINISHED"] and found["cleared"] == []
+    assert found["bake after clear"] == ["FINISHED"] and found["after clear"] < 1e-3
+    assert {"Short Block", "Tall Block"} <= set(found["hidden baked"]) and found["hidden"] < 1e-3
+    assert found["without the block"] > 0.02                            # its shadow is real: 20× the spread
+    assert found["edit mode bake"] == ["FINISHED"] and found["mode after"] == "EDIT_MESH"
+    for stage in ("esc at export", "esc at contacts"):
+        esc = found[stage]
+        print(f"{stage}: the thread ended {esc['latency'] * 1000:.0f} ms after Esc")
+        assert esc["latency"] < 1.0 and not esc["alive"], (stage, esc)
+        assert esc["outcome"] == ["CANCELLED"] and any("cancelled" in m for m in esc["said"]), (stage, esc)
+    assert found["contacts coloured"] == []
+    assert found["refused"] and "patch size" in found["refused"].lower(), found["refused"]
+    assert found["threads"] == 0 and found["refused coloured"] == []
