@@ -284,15 +284,17 @@ def goral_children() -> list[str]:
 
 def bake_watching_workers(context, stop_when_seen: bool = False) -> tuple[set, list, bool]:
     """A modal bake, watching for worker processes while it runs (Esc once seen, if asked)."""
-    operator, seen = FakeOperator(), False
+    operator, seen, pressed = FakeOperator(), False, False
     assert operators.start(operator, context), operator.reports
     outcome = {"RUNNING_MODAL"}
     deadline = time.perf_counter() + 300
     while outcome == {"RUNNING_MODAL"} and time.perf_counter() < deadline:
         seen = seen or bool(goral_children())
-        event = "ESC" if seen and stop_when_seen else "TIMER"
+        event = "ESC" if seen and stop_when_seen and not pressed else "TIMER"     # Esc once, as a user
+        pressed = pressed or event == "ESC"
         outcome = operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type=event))
         time.sleep(0.02)
+    assert outcome != {"RUNNING_MODAL"}, "the modal bake did not end"
     return outcome, operator.reports, seen
 
 
@@ -303,7 +305,7 @@ def test_local_workers_start_only_for_a_bake_big_enough_to_pay(cornell, enabled)
     assert any("ran in Blender: too small for Local Workers" in message for _, message in reports), reports
     cornell.goral.quality = "HIGH"                                        # ~7,500 patches: 29 jobs
     outcome, reports, seen = bake_watching_workers(bpy.context, stop_when_seen=True)
-    assert seen, reports
+    assert seen and outcome == {"CANCELLED"}, (outcome, reports)
     deadline = time.perf_counter() + 60
     while goral_children() and time.perf_counter() < deadline:           # gone with the bake
         time.sleep(0.2)
