@@ -62,7 +62,7 @@ $(LTS_STAMP): requirements-lts.lock pyproject.toml | $(LTS_MARK)
 # Blender 5.3, then the extension's tests on Blender 4.5 LTS, whose soak session is 12
 # bakes rather than 50 (memory growth is measured on 5.3; 50 bakes there take 75 s).
 test: venv venv-lts
-	$(PY) -P -m pytest -q
+	$(PY) -P -m pytest -q --durations=25
 	GORAL_SOAK_BAKES=12 $(LTS_PY) -P -m pytest -q tests/addon tests/test_extension.py
 
 demo: venv
