@@ -289,11 +289,23 @@ def _run_bake(args: argparse.Namespace) -> int:
                           tls_dir=args.tls_dir, timeout=args.timeout, on_farm_loss=args.on_farm_loss,
                           quiet=args.quiet)
     progress = ProgressPrinter(quiet=args.quiet)
-    report = bake_file(options, progress=progress, warn=progress.warn)
+    report = bake_file(options, progress=progress, warn=progress.warn, started=_process_started())
     progress.note(f"baked {report['patches']} patches ({report['method']}), {report['rays']} rays; form-factor cache "
                   f"{report['form_factor_cache']}; solve {report['solver']['method']} residual "
                   f"{report['solver']['residual']:.1e}")
+    progress.note("time: " + ", ".join(f"{stage.replace('_', ' ')} {seconds:.1f} s"
+                                       for stage, seconds in report["stages"].items() if seconds >= 0.05))
     return EXIT_OK
+
+
+def _process_started() -> float | None:
+    """When this process began (time.time()): the bake's "start" stage counts from it."""
+    try:
+        import psutil
+
+        return psutil.Process().create_time()
+    except Exception:                           # no psutil, or a platform that will not say
+        return None
 
 
 def _bake_scheduler(address: str | None, tls_dir) -> str | None:

@@ -162,12 +162,18 @@ def open_blend(path: Path, autoexec: bool = False) -> None:
                          "open it in Blender, or give another file") from None
 
 
-def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
-    """Bake one .blend headlessly; returns the report (also written with --report)."""
+def bake_file(options: BakeOptions, progress=None, warn=print, started: float | None = None) -> dict:
+    """Bake one .blend headlessly; returns the report (also written with --report).
+
+    ``started`` is when the process began (``time.time()``): the report's "start" stage
+    is the time until here (Python, bpy and Goral's imports)."""
+    seconds = {"start": 0.0 if started is None else max(0.0, time.time() - started)}
     output = check_paths(options)
     clock = time.perf_counter()
     with quiet_stdout(options.quiet):    # Blender's "Read blend: …"
         open_blend(options.input, options.autoexec)
+    seconds["open"] = time.perf_counter() - clock
+    clock = time.perf_counter()
     scene = bpy.context.scene
     if options.frame is not None:
         scene.frame_set(options.frame)
@@ -186,16 +192,23 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     if any(p.suffix.lower() == ".png" for p in options.renders):
         images.check_display(view["view"], view["look"], view["display"])
     settings, aa = bake_settings(options, exported.scene, scene.unit_settings.scale_length)
-    seconds = {"export": time.perf_counter() - clock}
+    seconds["export"] = time.perf_counter() - clock
     _stage_done(progress, "export")
 
     cache = FormFactorCache(options.cache) if options.use_cache else None
     with runner(options, announce=warn) as run:
+        farm = getattr(run, "seconds", None)        # a farm's start and stop (None: jobs run here)
+        if getattr(run, "always", False):
+            run.start()                             # a farm the bake was told to use: a stage of its own
         result = core_bake.bake(exported.scene, settings, run=run, progress=progress, cache=cache,
                                 announce=getattr(progress, "note", None))
-        seconds["form_factors"] = result.seconds["form_factors"]      # a cache hit: its load and check
-        seconds["solve"] = result.seconds["solve"]
-        seconds["gather"] = result.seconds["gather"]
+        for stage in ("patches", "form_factors", "solve", "gather", "refine"):
+            seconds[stage] = result.seconds.get(stage, 0.0)           # form factors of a cache hit: its load
+        if farm is not None:
+            seconds["farm_start"] = farm["start"]
+            within = FARM_STARTED_IN.get(run.started_for)           # started on demand, inside that stage
+            if within is not None:
+                seconds[within] = max(0.0, seconds[within] - farm["start"])
         _stage_done(progress, "solve")
 
         clock = time.perf_counter()
@@ -205,6 +218,9 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
                                   aa=aa, seed=options.seed, run=run, progress=progress,
                                   direct=result.pixel_direct())
         seconds["render"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+    if farm is not None:
+        seconds["farm_stop"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
     warnings = exported.warnings + result.warnings + backlit_warnings(exported.objects, result.backlit)
@@ -220,6 +236,16 @@ def bake_file(options: BakeOptions, progress=None, warn=print) -> dict:
     report = _report(result, exported, seconds, scene.unit_settings.scale_length)
     _write_outputs(output, options, image, view, report)
     return report
+
+
+# The report's stages, in the order a bake runs them: spans of the command's wall time that
+# do not overlap, so together they account for it (refinement passes summed; "passes"
+# has each one's own).
+STAGES = ("start", "open", "export", "farm_start", "patches", "form_factors", "solve", "gather", "refine",
+          "render", "farm_stop", "writeback", "save")
+# The stage a farm started on demand falls in, by the job it was started for: its start
+# is taken out of that stage and counted as "farm_start".
+FARM_STARTED_IN = {"compute_block": "form_factors", "gather_block": "gather"}
 
 
 def runner(options: BakeOptions, announce=None):
@@ -284,8 +310,8 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
         "elements": result.elements,
         "rays": int(result.rays),
         "method": result.method,
-        "stages": {k: float(seconds.get(k, 0.0)) for k in ("export", "form_factors", "solve", "gather",
-                                                           "render", "writeback")},
+        "stages": {k: float(seconds.get(k, 0.0)) for k in STAGES},
+        "passes": [{k: float(v) for k, v in one.items()} for one in result.passes],
         "solver": {"method": result.solution.method, "iterations": int(result.solution.iterations),
                    "residual": float(result.solution.residual)},
         "form_factor_cache": result.cache_status,
@@ -298,6 +324,7 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
 def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report: dict) -> None:
     """Write every output under a temporary name first; move them all into place at the end."""
     staged: list[tuple[Path, Path]] = []
+    clock = time.perf_counter()
 
     def stage(final: Path) -> Path:
         """A temporary name for ``final``, noted before anything is written to it (a
@@ -317,6 +344,7 @@ def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report
         bpy.context.preferences.filepaths.save_version = 0    # and would leave .blend1 copies
         with quiet_stdout(options.quiet):    # Blender's "Info: Saved copy as …"
             bpy.ops.wm.save_as_mainfile(filepath=str(temporary), copy=True, compress=True)
+        report["stages"]["save"] = time.perf_counter() - clock        # the renders and the .blend
         if options.report:
             stage(options.report).write_text(json.dumps(report, indent=2) + "\n")
         move_into_place(staged)

@@ -161,8 +161,9 @@ class Bake:
     node_irradiance : (q, 3) H/π averaged at shading nodes (lighting without albedo)
     corner_radiance, corner_irradiance : (c, 3) the same at the scene's corners: the front
         side, or the back for the objects in ``backlit``
-    seconds : per stage; rays : all rays cast (those of direct light only when it ran in
-        this process)
+    seconds : per stage, summed over the refinement passes ("refine": choosing what to
+        refine); passes : each pass's own seconds, the first bake's first; rays : all rays
+        cast (those of direct light only when it ran in this process)
     cache_status : "hit", "miss" or "off" for the form-factor cache, "reused" for F taken
         from an earlier bake
     method : the light-transport method that ran ("dense" or "sparse")
@@ -207,6 +208,7 @@ class Bake:
     gather_cache_status: str = "off"
     elements: dict = field(default_factory=dict)
     backlit: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    passes: list = field(default_factory=list)
 
     @property
     def shown(self) -> np.ndarray:
@@ -386,18 +388,24 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
                             time.perf_counter() - clock, preview)
     budget = settings.element_budget or 4 * initial
+    result.passes = [dict(result.seconds)]
+    refining = 0.0                            # choosing the elements to refine, every pass
     for _ in range(0 if kept else settings.refine_passes):
+        clock = time.perf_counter()
         finer = adaptive.refine(checked, result.patches, result.node_irradiance, settings.refine_threshold,
                                 settings.patch_size / 8, budget)
+        refining += time.perf_counter() - clock
         if finer is None:
             break
         earlier = result
         result = _bake_elements(scene, checked, finer, settings, run, progress, cache, announce, None, 0.0,
                                 preview)
         earlier.matrix.release()
+        result.passes = earlier.passes + [dict(result.seconds)]
         result.seconds = {k: result.seconds[k] + earlier.seconds.get(k, 0.0) for k in result.seconds}
         result.rays += earlier.rays
         result.warnings = earlier.warnings + result.warnings
+    result.seconds["refine"] = refining
     result.elements = {"initial": initial, "final": len(result.patches)}
     skipped = checked.skipped_warning()
     # Once each: F and the gather (and every refinement pass) share one cache, whose

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -132,6 +133,8 @@ class OnDemandFarm:
         # ``always`` says otherwise: the add-on's Local Workers start only where they pay.
         self.always = (scheduler is not None or workers is not None) if always is None else always
         self.started = False                          # whether a farm was started or reached
+        self.started_for = ""                         # the job (function) it was started for
+        self.seconds = {"start": 0.0, "stop": 0.0}    # its start and its teardown (the report's)
         self.on_farm_loss = on_farm_loss
         self.announce = announce
         self.lost: str | None = None                  # why the farm was given up, once it was
@@ -167,6 +170,18 @@ class OnDemandFarm:
     def release(self, handles) -> None:
         if self._runner is not None:
             self._runner.release(handles)
+
+    def start(self, reason: str = "") -> None:
+        """Starts (or reaches) the farm now, unless it runs or was given up: for ``reason``,
+        the job it is started for ("" when a bake starts one it was told to use, before
+        its stages, so the start is a stage of its own)."""
+        if self._runner is not None or self.lost is not None:
+            return
+        clock = time.perf_counter()
+        self._context = farm_runner(**self.options)
+        self._runner = self._context.__enter__()
+        self.started, self.started_for = True, reason
+        self.seconds["start"] += time.perf_counter() - clock
 
     def _guarded(self, call, function=None, jobs=()):
         """``call(runner)`` on the runner for these jobs; if the farm is lost meanwhile,
@@ -213,11 +228,14 @@ class OnDemandFarm:
     def _close(self, *exc) -> None:
         if self._context is not None:
             context, self._context, self._runner = self._context, None, None
+            clock = time.perf_counter()
             try:
                 context.__exit__(*exc)
             except FarmError:
                 if self.lost is None:
                     raise
+            finally:
+                self.seconds["stop"] += time.perf_counter() - clock
 
     def _holder(self):
         """The runner that holds kept results: the farm once started, else this process."""
@@ -236,9 +254,7 @@ class OnDemandFarm:
         if self.lost is not None:
             return run_here                   # the farm was given up: everything here from now on
         if self._runner is None and (self.always or (heavy and len(jobs) >= FARM_MIN_JOBS)):
-            self._context = farm_runner(**self.options)
-            self._runner = self._context.__enter__()
-            self.started = True
+            self.start(getattr(function, "__name__", ""))
         if self._runner is None:
             return run_here
         held = any(isinstance(value, Future) for job in jobs for value in job)

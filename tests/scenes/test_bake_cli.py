@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import bpy
@@ -41,11 +42,41 @@ def test_every_sample_scene_bakes_end_to_end(tmp_path, name, flags):
     report = blends.report(tmp_path / "report.json")
     assert set(report) >= {"goral_version", "blender_version", "patches", "rays", "stages", "solver",
                            "form_factor_cache", "objects"}
-    assert set(report["stages"]) == {"export", "form_factors", "solve", "gather", "render", "writeback"}
+    assert tuple(report["stages"]) == STAGES
     assert report["form_factor_cache"] == "miss" and report["rays"] > 0
     for values in report["objects"].values():
         assert values["area_m2"] > 0 and np.all(np.isfinite(values["mean_radiance"]))
     assert not list(tmp_path.glob(".*"))                      # no temporary files left behind
+
+
+STAGES = ("start", "open", "export", "farm_start", "patches", "form_factors", "solve", "gather", "refine",
+          "render", "farm_stop", "writeback", "save")
+
+
+@pytest.mark.parametrize("farm", [["--workers", "0"], ["--workers", "1"]])
+def test_the_report_s_stages_are_spans_of_the_command_that_never_overlap(tmp_path, farm):
+    """Every stage of a bake is named (the start of Python and bpy, the .blend read and
+    written, a farm's start and stop, each refinement pass) and none counts another's
+    time: together they are no more than the command's wall time."""
+    source = tmp_path / "cornell_box.blend"
+    shutil.copy(blends.SAMPLES / "cornell_box.blend", source)
+    clock = time.time()
+    done = blends.bake(source, "--quality", "medium", "--refine", "1", "--render", tmp_path / "v.png",
+                       "--resolution", "32x24", "--report", tmp_path / "r.json", "--no-cache", *farm)
+    wall = time.time() - clock
+    assert done.returncode == 0, done.stderr
+    report = blends.report(tmp_path / "r.json")
+    stages = report["stages"]
+    assert tuple(stages) == STAGES and min(stages.values()) >= 0.0
+    assert sum(stages.values()) <= wall, (stages, wall)
+    for stage in ("start", "open", "export", "patches", "form_factors", "solve", "gather", "render", "save"):
+        assert stages[stage] > 0.0, stage
+    assert (stages["farm_start"] > 0.0 and stages["farm_stop"] > 0.0) == (farm[-1] == "1"), stages
+    passes = report["passes"]
+    assert len(passes) == 1 + (report["elements"]["final"] > report["elements"]["initial"])
+    for stage in ("form_factors", "solve", "gather"):         # the stages are the passes' sums
+        assert sum(one[stage] for one in passes) == pytest.approx(stages[stage], rel=1e-6)
+    assert "time: start " in done.stderr
 
 
 def test_furnace_matches_the_closed_form(tmp_path, furnace):
