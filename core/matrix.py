@@ -91,6 +91,17 @@ class BlockMatrix:
                 rows[i] = product
         return np.concatenate(rows, axis=0) if rows else np.zeros((0, vectors.shape[1]))
 
+    def near(self) -> BlockMatrix:
+        """This matrix with its blocks in this process when its runner says they are cheap
+        to bring here (``run.near``: a farm on this machine, one copy over loopback); else
+        itself. A solver that sweeps F many times then makes no farm round trip a sweep.
+        The bake's plan counts F in this process's memory, so the copy fits its budget."""
+        from .bake import run_here
+
+        if self.run is run_here or not getattr(self.run, "near", False):
+            return self
+        return BlockMatrix(run_here, self.run.fetch(self.handles), self.size)
+
     def summaries(self) -> tuple[np.ndarray, int]:
         """The escape fractions (n,) float32 and the rays cast, gathered without F."""
         escape = np.zeros(self.size, np.float32)
@@ -130,6 +141,7 @@ def solve(method: str, matrix: BlockMatrix, rho: np.ndarray, emitted: np.ndarray
         solvers.solve(method, np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((0, 3)))  # names the valid ones
     run = matrix.run
     if method == "jacobi":
+        matrix = matrix.near()
         B, iterations = solvers.jacobi(matrix.product, rho, emitted, tolerance, on_sweep=on_sweep)
     elif method == "lu":
         bands = run(solve_band_lu, [(rho[:, band], emitted[:, band], *matrix.handles) for band in range(3)])

@@ -143,6 +143,12 @@ class OnDemandFarm:
         self._recipes: dict = {}                      # a kept result's key: (function, its job)
         self._remade: dict = {}                       # a kept result's key: its value, made here
 
+    @property
+    def near(self) -> bool:
+        """Whether results the farm holds are cheap to bring into this process: its own
+        local farm (loopback), not a scheduler elsewhere (core.matrix.BlockMatrix.near)."""
+        return self.options["scheduler"] is None and self.lost is None
+
     def __enter__(self) -> OnDemandFarm:
         return self
 

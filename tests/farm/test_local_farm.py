@@ -82,6 +82,29 @@ def test_a_sparse_bake_gives_the_same_bits_on_any_worker_count_and_after_a_kill(
     assert np.array_equal(result.corner_radiance, expected.corner_radiance)
 
 
+def test_jacobi_on_the_bake_s_own_farm_sweeps_here_with_no_round_trip_a_sweep(sparse_in_process):
+    """F's rows made on the bake's local farm come here once for the Jacobi sweeps: the
+    scheduler's task stream shows no product job per sweep, only the two after the solve
+    (irradiance and the final gather), and the bits are those of the bake in one process."""
+    from distributed import get_task_stream
+
+    from goral.farm.session import OnDemandFarm
+
+    expected = sparse_in_process
+    with OnDemandFarm(workers=1) as run:
+        run.start()
+        with get_task_stream(run._runner.client) as stream:
+            result = bake(cornell_box(), SPARSE, run=run)
+    products = [task for task in stream.data if "block_product" in str(task["key"])]
+    sweeps = result.solution.iterations
+    assert result.solution.method == "jacobi" and sweeps >= 4, result.solution
+    assert any("compute_sparse" in str(task["key"]) or "compute_block" in str(task["key"])
+               for task in stream.data)                               # F was made on the farm...
+    assert len(products) == 2, [task["key"] for task in products]    # ...and swept here
+    assert np.array_equal(result.solution.radiosity, expected.solution.radiosity)
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
+
+
 def test_a_worker_killed_during_form_factors_changes_nothing(in_process):
     expected, _ = in_process
     with LocalFarm(workers=3) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
