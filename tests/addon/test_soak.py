@@ -56,7 +56,11 @@ def cancel_half_way(context) -> None:
     while not (job.running.progress.stage == "form_factors" and job.running.progress.done > 0):
         assert operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="TIMER")) == {"RUNNING_MODAL"}
         time.sleep(0.02)
-    assert operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="ESC")) == {"CANCELLED"}
+    outcome = operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="ESC"))
+    while outcome == {"RUNNING_MODAL"}:              # "Cancelling…" until the thread has stopped
+        time.sleep(0.02)
+        outcome = operators.GORAL_OT_bake.modal(operator, context, SimpleNamespace(type="TIMER"))
+    assert outcome == {"CANCELLED"} and job.running is None
     context.scene.goral.quality = "DRAFT"
 
 
