@@ -234,6 +234,9 @@ def bake_file(options: BakeOptions, progress=None, warn=print, started: float | 
     for message in warnings:
         warn(message)
     report = _report(result, exported, seconds, scene.unit_settings.scale_length)
+    if farm is not None:                  # where the jobs ran, and each measured choice
+        report["farm"] = {"started": bool(run.started), "started_for": run.started_for,
+                          "decisions": run.decisions}
     _write_outputs(output, options, image, view, report)
     return report
 

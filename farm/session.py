@@ -110,6 +110,24 @@ async def _knock(address: str, security, timeout: float) -> None:
 FARM_MIN_JOBS = 16
 HEAVY_JOBS = {"compute_block", "gather_block"}
 LOSS_POLICIES = ("local", "fail")
+# A local farm shares this machine's cores with the bake's own threads, so it pays only
+# where those threads leave cores idle (jobs that hold the GIL) by more than the farm
+# costs. That is measured on each heavy stage's first jobs, run here (``farm_pays``), with
+# the farm's costs from bench/farm.py: start and teardown with the scene sent (0.85 +
+# 0.18 s), the gap between two jobs on a worker (0.027–0.034 s), a worker's busy share.
+FARM_START_SECONDS = 1.1
+FARM_JOB_SECONDS = 0.03
+FARM_EFFICIENCY = 0.97
+
+
+def farm_pays(probed: int, wall: float, cpu: float, remaining: int, workers: int) -> tuple[bool, float, float]:
+    """Whether a local farm of ``workers`` processes would finish ``remaining`` jobs sooner
+    than this process, which ran ``probed`` of them in ``wall`` seconds using ``cpu``
+    seconds of its threads; with both estimates (seconds here, seconds on the farm)."""
+    here = wall * remaining / probed
+    farm = (FARM_START_SECONDS + cpu / probed * remaining / (workers * FARM_EFFICIENCY)
+            + FARM_JOB_SECONDS * remaining / workers)
+    return farm < here, here, farm
 
 
 class OnDemandFarm:
@@ -135,6 +153,7 @@ class OnDemandFarm:
         self.started = False                          # whether a farm was started or reached
         self.started_for = ""                         # the job (function) it was started for
         self.seconds = {"start": 0.0, "stop": 0.0}    # its start and its teardown (the report's)
+        self.decisions: list[dict] = []               # each measured stage: here or the farm, and why
         self.on_farm_loss = on_farm_loss
         self.announce = announce
         self.lost: str | None = None                  # why the farm was given up, once it was
@@ -156,11 +175,10 @@ class OnDemandFarm:
         self._close(*exc)
 
     def __call__(self, function, jobs, on_done=None) -> list:
-        return self._guarded(lambda runner: runner(function, self._here(jobs, runner), on_done), function, jobs)
+        return self._measured(function, list(jobs), on_done, keep=False)
 
     def keep(self, function, jobs, on_done=None) -> list:
-        handles = self._guarded(lambda runner: runner.keep(function, self._here(jobs, runner), on_done),
-                                function, jobs)
+        handles = self._measured(function, list(jobs), on_done, keep=True)
         for handle, job in zip(handles, jobs):
             key = getattr(handle, "key", None)
             if key is not None:
@@ -176,6 +194,40 @@ class OnDemandFarm:
     def release(self, handles) -> None:
         if self._runner is not None:
             self._runner.release(handles)
+
+    def _measured(self, function, jobs: list, on_done, keep: bool) -> list:
+        """The jobs on the runner for them; a heavy stage that a local farm might speed up
+        first runs a job per core here, and the farm starts if ``farm_pays`` says so."""
+        from ..core.bake import run_here
+
+        head = []
+        if self._probes(function, jobs):
+            count = usable_cores()
+            clock, cpu = time.perf_counter(), time.process_time()
+            head = run_here(function, jobs[:count], on_done)
+            wall, cpu = time.perf_counter() - clock, time.process_time() - cpu
+            workers = self.options["workers"] or usable_cores()
+            pays, here, farm = farm_pays(count, wall, cpu, len(jobs) - count, workers)
+            self.decisions.append({"job": function.__name__, "jobs": len(jobs), "probed": count,
+                                   "seconds_here": here, "seconds_on_farm": farm, "started": pays})
+            if pays:
+                self.start(function.__name__)
+            jobs = jobs[count:]
+            if on_done is not None:
+                on_done = (lambda done, first=on_done, ahead=count: first(ahead + done))
+        if not jobs:
+            return head
+        if keep:
+            rest = self._guarded(lambda runner: runner.keep(function, self._here(jobs, runner), on_done),
+                                 function, jobs)
+        else:
+            rest = self._guarded(lambda runner: runner(function, self._here(jobs, runner), on_done), function, jobs)
+        return head + list(rest)
+
+    def _probes(self, function, jobs) -> bool:
+        """Whether this stage is measured before a local farm is started for it."""
+        return (self._runner is None and self.lost is None and not self.always and self.near
+                and getattr(function, "__name__", "") in HEAVY_JOBS and len(jobs) >= FARM_MIN_JOBS)
 
     def start(self, reason: str = "") -> None:
         """Starts (or reaches) the farm now, unless it runs or was given up: for ``reason``,
@@ -259,7 +311,8 @@ class OnDemandFarm:
         heavy = getattr(function, "__name__", "") in HEAVY_JOBS
         if self.lost is not None:
             return run_here                   # the farm was given up: everything here from now on
-        if self._runner is None and (self.always or (heavy and len(jobs) >= FARM_MIN_JOBS)):
+        # A local farm starts by measurement (``_measured``), a scheduler elsewhere by count.
+        if self._runner is None and (self.always or (heavy and len(jobs) >= FARM_MIN_JOBS and not self.near)):
             self.start(getattr(function, "__name__", ""))
         if self._runner is None:
             return run_here

@@ -338,7 +338,8 @@ def test_local_workers_are_listed_bake_the_same_colours_and_are_gone_after(corne
     from goral.addon import preferences
     from goral.farm import session
 
-    monkeypatch.setattr(session, "FARM_MIN_JOBS", 1)      # this small box too: workers start where they pay
+    monkeypatch.setattr(session, "FARM_MIN_JOBS", 1)      # this small box too: workers start where they pay,
+    monkeypatch.setattr(session, "FARM_START_SECONDS", float("-inf"))    # and here they are made to pay
 
     assert bpy.ops.goral.bake() == {"FINISHED"}
     in_blender = attributes(cornell)

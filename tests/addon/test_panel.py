@@ -298,12 +298,16 @@ def bake_watching_workers(context, stop_when_seen: bool = False) -> tuple[set, l
     return outcome, operator.reports, seen
 
 
-def test_local_workers_start_only_for_a_bake_big_enough_to_pay(cornell, enabled):
+def test_local_workers_start_only_for_a_bake_big_enough_to_pay(cornell, enabled, monkeypatch):
+    from goral.farm import session
+
+    monkeypatch.setattr(session, "FARM_START_SECONDS", session.FARM_START_SECONDS)   # put back after
     enabled.farm, enabled.local_workers, enabled.worker_memory = "LOCAL", 2, 1.0
     outcome, reports, seen = bake_watching_workers(bpy.context)          # ~400 patches: 1 job a stage
     assert outcome == {"FINISHED"} and not seen
     assert any("ran in Blender: too small for Local Workers" in message for _, message in reports), reports
-    cornell.goral.quality = "HIGH"                                        # ~7,500 patches: 29 jobs
+    cornell.goral.quality = "HIGH"                                        # ~7,500 patches: 29 jobs,
+    session.FARM_START_SECONDS = float("-inf")        # measured to pay (farm_pays' own test has the figures)
     outcome, reports, seen = bake_watching_workers(bpy.context, stop_when_seen=True)
     assert seen and outcome == {"CANCELLED"}, (outcome, reports)
     deadline = time.perf_counter() + 60

@@ -463,22 +463,37 @@ def goral_children() -> list[str]:
             if child.is_running() and "goral" in " ".join(child.cmdline())]
 
 
-def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_for_big_ones(in_process):
+def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_where_it_measures_that_it_pays(
+        in_process, monkeypatch):
+    """A big stage's first jobs (one per core) run here and are timed; the local farm then
+    starts if ``farm_pays`` says so from that measurement. Its cost is set here to nothing
+    or to forever, so the decision is certain; the farm's own figures are in farm_pays' test."""
+    from goral.farm import session
     from goral.farm.session import FARM_MIN_JOBS, OnDemandFarm
 
     small = BakeSettings(patch_size=0.25)
     seen = []
     with OnDemandFarm() as run:
         bake(cornell_box(), small, run=run, progress=lambda *_: seen.append(goral_children()))
-    assert seen and not any(seen)  # nothing started for a few jobs
+    assert seen and not any(seen) and run.decisions == []   # a few jobs: not even measured
 
     expected, _ = in_process
     assert len(expected.matrix.handles) >= FARM_MIN_JOBS
+    monkeypatch.setattr(session, "FARM_START_SECONDS", float("inf"))
+    seen.clear()
+    with OnDemandFarm() as run:
+        result = bake(cornell_box(), SETTINGS, run=run, progress=lambda *_: seen.append(goral_children()))
+    assert not any(seen) and run.decisions and not any(d["started"] for d in run.decisions), run.decisions
+    assert run.decisions[0]["job"] == "compute_block" and run.decisions[0]["probed"] == usable_cores()
+    assert np.array_equal(result.corner_radiance, expected.corner_radiance)
+
+    monkeypatch.setattr(session, "FARM_START_SECONDS", float("-inf"))
     seen.clear()
     with OnDemandFarm() as run:
         result = bake(cornell_box(), SETTINGS, run=run,
                       progress=lambda stage, done, total: seen.append(goral_children()))
         F = result.form_factors
+    assert [d["started"] for d in run.decisions] == [True] and run.started_for == "compute_block"
     workers = [line for line in seen[-1] if " worker " in line]
     assert len(workers) == usable_cores()  # one worker per usable core, started for the stage
     assert np.array_equal(F, expected.F) and np.array_equal(result.corner_radiance, expected.corner_radiance)
@@ -487,6 +502,22 @@ def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_for_big_one
             break
         time.sleep(0.1)
     assert goral_children() == []
+
+
+@pytest.mark.parametrize("cpu_share, jobs, job_seconds, pays", [
+    (1.42, 100, 0.2, True),    # analytic form factors hold the GIL: threads use 1.42 of 2 cores
+    (1.42, 16, 0.2, False),    # the same, too few jobs to pay for the start
+    (1.90, 200, 0.2, False),   # ray-traced rows: threads already use the cores
+    (1.00, 40, 0.2, True),     # one core busy of two
+])
+def test_a_local_farm_pays_where_threads_leave_cores_idle_by_more_than_its_start(cpu_share, jobs, job_seconds,
+                                                                                 pays):
+    from goral.farm.session import farm_pays
+
+    wall = job_seconds * 2 / cpu_share                         # 2 jobs' CPU time, spread at cpu_share cores
+    decided, here, farm = farm_pays(2, wall, 2 * job_seconds, jobs - 2, workers=2)
+    assert decided == pays, (here, farm)
+    assert here == pytest.approx(wall * (jobs - 2) / 2)
 
 
 def bake_losing_the_scheduler(tmp_path, *flags) -> tuple[int, str, Path]:
