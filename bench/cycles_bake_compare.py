@@ -88,6 +88,7 @@ import numpy as np
 
 import cycles_compare  # bench/cycles_compare.py: the image benchmark; its Cycles helpers and speed-up
 import run  # bench/run.py: the machine and code facts every benchmark records
+from goral.addon.preflight import emits  # the add-on's test of "this material lights the scene"
 from goral.core import lighting
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -111,7 +112,7 @@ def mesh_objects(scene: bpy.types.Scene) -> list[bpy.types.Object]:
 
 
 def is_emitter(obj: bpy.types.Object) -> bool:
-    return any(cycles_compare.is_emissive(slot.material) for slot in obj.material_slots)
+    return any(emits(slot.material) for slot in obj.material_slots)
 
 
 def subdivide(scene: bpy.types.Scene, cuts: int, emitters_too: bool) -> list[str]:

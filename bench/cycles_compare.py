@@ -5,7 +5,7 @@ Usage::
     .venv/bin/python bench/cycles_compare.py [--scene sample_scenes/cornell_box.blend]
         [--resolution 320x240] [--samples 16 64 256 1024] [--reference-samples 2048]
         [--qualities draft medium high] [--goral-args="--method sparse"] [--out out/bench/cycles_compare]
-        [--diffuse-part] [--quick]
+        [--diffuse-part] [--denoised-samples 1 4 16] [--quick]
 
 What runs:
 
@@ -91,12 +91,23 @@ cr = load_cycles_reference()
 # ---------------------------------------------------------------------------
 
 def render_cycles(scene: bpy.types.Scene, samples: int, seed: int, resolution: tuple[int, int],
-                  bounces: int, threads: int, path: Path, diffuse: bool = False) -> tuple[dict, float]:
+                  bounces: int, threads: int, path: Path, diffuse: bool = False,
+                  denoise: bool = False) -> tuple[dict, float]:
     """One Cycles render of the scene camera; its passes (see ``render_passes``) and wall
     seconds. ``diffuse``: glossy paths bounce too, and the radiance is the diffuse part
-    (``cycles_reference.diffuse_part``), timed as the one render it would take with passes."""
+    (``cycles_reference.diffuse_part``), timed as the one render it would take with passes.
+    ``denoise``: as artists render a frame, OpenImageDenoise on the CPU with albedo and
+    normal and the accurate prefilter (its time is in the render's)."""
     cr.configure_reference(scene, samples=samples, resolution=resolution, bounces=bounces, seed=seed,
                            glossy_bounces=bounces if diffuse else 0)
+    if denoise:
+        cycles = scene.cycles
+        cycles.use_denoising, cycles.denoiser = True, "OPENIMAGEDENOISE"
+        cycles.denoising_input_passes, cycles.denoising_prefilter = "RGB_ALBEDO_NORMAL", "ACCURATE"
+        if hasattr(cycles, "denoising_use_gpu"):
+            cycles.denoising_use_gpu = False
+        if hasattr(cycles, "denoising_quality"):
+            cycles.denoising_quality = "HIGH"
     scene.render.threads_mode = "FIXED"
     scene.render.threads = threads
     if diffuse:
@@ -280,6 +291,9 @@ def summary(results: dict) -> str:
     for c in results["cycles"]:
         lines.append(f"{'Cycles':<10} {str(c['samples']) + ' spp':>8} {c['seconds']:9.2f} "
                      f"{c['error']['pixel']:10.4f} {c['error']['block']:10.4f}")
+    for c in results.get("cycles_denoised", []):
+        lines.append(f"{'Cycles+OIDN':<11} {str(c['samples']) + ' spp':>7} {c['seconds']:9.2f} "
+                     f"{c['error']['pixel']:10.4f} {c['error']['block']:10.4f}")
     for g in results["goral"]:
         if "failure" in g:
             lines.append(f"{'Goral':<10} {g['quality']:>8} {g['wall_seconds']:9.2f} {'':>10} {'':>10}  "
@@ -328,6 +342,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                         help="Cycles' diffuse bounce limit (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)),
                         help="Cycles render threads (default: the usable cores, %(default)s)")
+    parser.add_argument("--denoised-samples", type=int, nargs="*", default=[], metavar="N",
+                        help="also Cycles at these samples with OpenImageDenoise (CPU, albedo + normal, "
+                        "accurate prefilter), as artists render a frame, e.g. 1 2 4 8 16 (default: none)")
     parser.add_argument("--block", type=int, default=8, help="block size of the block error (default: 8)")
     parser.add_argument("--diffuse-part", action="store_true",
                         help="compare with the diffuse part of Cycles' renders (glossy paths bounce; for "
@@ -382,6 +399,14 @@ def main(argv: list[str] | None = None) -> int:
                        "exr": passes["path"]})
         print(f"Cycles {samples} samples: {seconds:.2f} s, error {cycles[-1]['error']}", flush=True)
     points = {m: [(c["error"][m], c["seconds"]) for c in cycles] for m in ("pixel", "block")}
+    denoised = []
+    for samples in args.denoised_samples:
+        passes, seconds = render_cycles(scene, samples, 0, args.resolution, args.bounces, args.threads,
+                                        out / f"cycles_oidn_{samples:04d}.exr", args.diffuse_part, denoise=True)
+        denoised.append({"samples": samples, "seconds": seconds, "error": measure(passes["radiance"]),
+                         "exr": passes["path"]})
+        print(f"Cycles {samples} samples + OpenImageDenoise: {seconds:.2f} s, error {denoised[-1]['error']}",
+              flush=True)
 
     goral = []
     for quality in args.qualities:
@@ -415,6 +440,7 @@ def main(argv: list[str] | None = None) -> int:
         "reference": {"samples": args.reference_samples, "seed": 1, "seconds": reference_seconds,
                       "exr": reference["path"]},
         "cycles": cycles,
+        "cycles_denoised": denoised,
         "cycles_fit": {m: log_log_fit(points[m]) for m in points},
         "goral": goral,
         "total_seconds": time.perf_counter() - started,

@@ -112,20 +112,24 @@ HEAVY_JOBS = {"compute_block", "gather_block"}
 LOSS_POLICIES = ("local", "fail")
 # A local farm shares this machine's cores with the bake's own threads, so it pays only
 # where those threads leave cores idle (jobs that hold the GIL) by more than the farm
-# costs. That is measured on each heavy stage's first jobs, run here (``farm_pays``), with
-# the farm's costs from bench/farm.py: start and teardown with the scene sent (0.85 +
-# 0.18 s), the gap between two jobs on a worker (0.027–0.034 s), a worker's busy share.
+# costs. That is measured on each heavy stage's first jobs, run here (a round of a job per
+# core, then a warm round, timed: ``farm_pays``), with the farm's costs from bench/farm.py:
+# start and teardown with the scene sent (0.85 + 0.18 s), the gap between two jobs on a
+# worker (0.027–0.034 s), a worker's busy share.
 FARM_START_SECONDS = 1.1
 FARM_JOB_SECONDS = 0.03
 FARM_EFFICIENCY = 0.97
 
 
-def farm_pays(probed: int, wall: float, cpu: float, remaining: int, workers: int) -> tuple[bool, float, float]:
+def farm_pays(probed: int, wall: float, cpu: float, remaining: int, workers: int,
+              warm_up: float = 0.0) -> tuple[bool, float, float]:
     """Whether a local farm of ``workers`` processes would finish ``remaining`` jobs sooner
     than this process, which ran ``probed`` of them in ``wall`` seconds using ``cpu``
-    seconds of its threads; with both estimates (seconds here, seconds on the farm)."""
+    seconds of its threads once warm; with both estimates (seconds here, on the farm).
+    ``warm_up`` is what this process's first jobs took longer (the ray tracer's build,
+    compiled kernels): every new worker pays it again, side by side."""
     here = wall * remaining / probed
-    farm = (FARM_START_SECONDS + cpu / probed * remaining / (workers * FARM_EFFICIENCY)
+    farm = (FARM_START_SECONDS + warm_up + cpu / probed * remaining / (workers * FARM_EFFICIENCY)
             + FARM_JOB_SECONDS * remaining / workers)
     return farm < here, here, farm
 
@@ -203,18 +207,23 @@ class OnDemandFarm:
         head = []
         if self._probes(function, jobs):
             count = usable_cores()
-            clock, cpu = time.perf_counter(), time.process_time()
-            head = run_here(function, jobs[:count], on_done)
-            wall, cpu = time.perf_counter() - clock, time.process_time() - cpu
+            timed = []                                # a first round of a job per core, then a warm one
+            for round_ in range(2):
+                clock, cpu = time.perf_counter(), time.process_time()
+                head += run_here(function, jobs[round_ * count:(round_ + 1) * count],
+                                 None if on_done is None else (lambda done, ahead=len(head): on_done(ahead + done)))
+                timed.append((time.perf_counter() - clock, time.process_time() - cpu))
+            (first, _), (wall, cpu) = timed
             workers = self.options["workers"] or usable_cores()
-            pays, here, farm = farm_pays(count, wall, cpu, len(jobs) - count, workers)
-            self.decisions.append({"job": function.__name__, "jobs": len(jobs), "probed": count,
-                                   "seconds_here": here, "seconds_on_farm": farm, "started": pays})
+            pays, here, farm = farm_pays(count, wall, cpu, len(jobs) - 2 * count, workers, max(0.0, first - wall))
+            self.decisions.append({"job": function.__name__, "jobs": len(jobs), "probed": 2 * count,
+                                   "warm_up_seconds": max(0.0, first - wall), "seconds_here": here,
+                                   "seconds_on_farm": farm, "started": pays})
             if pays:
                 self.start(function.__name__)
-            jobs = jobs[count:]
+            jobs = jobs[2 * count:]
             if on_done is not None:
-                on_done = (lambda done, first=on_done, ahead=count: first(ahead + done))
+                on_done = (lambda done, report=on_done, ahead=len(head): report(ahead + done))
         if not jobs:
             return head
         if keep:
@@ -227,7 +236,8 @@ class OnDemandFarm:
     def _probes(self, function, jobs) -> bool:
         """Whether this stage is measured before a local farm is started for it."""
         return (self._runner is None and self.lost is None and not self.always and self.near
-                and getattr(function, "__name__", "") in HEAVY_JOBS and len(jobs) >= FARM_MIN_JOBS)
+                and getattr(function, "__name__", "") in HEAVY_JOBS
+                and len(jobs) >= max(FARM_MIN_JOBS, 2 * usable_cores() + 1))
 
     def start(self, reason: str = "") -> None:
         """Starts (or reaches) the farm now, unless it runs or was given up: for ``reason``,

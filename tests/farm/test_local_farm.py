@@ -484,7 +484,7 @@ def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_where_it_me
     with OnDemandFarm() as run:
         result = bake(cornell_box(), SETTINGS, run=run, progress=lambda *_: seen.append(goral_children()))
     assert not any(seen) and run.decisions and not any(d["started"] for d in run.decisions), run.decisions
-    assert run.decisions[0]["job"] == "compute_block" and run.decisions[0]["probed"] == usable_cores()
+    assert run.decisions[0]["job"] == "compute_block" and run.decisions[0]["probed"] == 2 * usable_cores()
     assert np.array_equal(result.corner_radiance, expected.corner_radiance)
 
     monkeypatch.setattr(session, "FARM_START_SECONDS", float("-inf"))
@@ -504,18 +504,19 @@ def test_the_default_runner_keeps_small_bakes_here_and_starts_a_farm_where_it_me
     assert goral_children() == []
 
 
-@pytest.mark.parametrize("cpu_share, jobs, job_seconds, pays", [
-    (1.42, 100, 0.2, True),    # analytic form factors hold the GIL: threads use 1.42 of 2 cores
-    (1.42, 16, 0.2, False),    # the same, too few jobs to pay for the start
-    (1.90, 200, 0.2, False),   # ray-traced rows: threads already use the cores
-    (1.00, 40, 0.2, True),     # one core busy of two
+@pytest.mark.parametrize("cpu_share, jobs, warm_up, pays", [
+    (1.42, 100, 0.0, True),    # analytic form factors hold the GIL: threads use 1.42 of 2 cores
+    (1.42, 16, 0.0, False),    # the same, too few jobs to pay for the start
+    (1.90, 200, 0.0, False),   # ray-traced rows: threads already use the cores
+    (1.00, 40, 0.0, True),     # one core busy of two
+    (1.00, 40, 3.0, False),    # the same, where each worker would first spend 3 s warming up
 ])
-def test_a_local_farm_pays_where_threads_leave_cores_idle_by_more_than_its_start(cpu_share, jobs, job_seconds,
-                                                                                 pays):
+def test_a_local_farm_pays_where_threads_leave_cores_idle_by_more_than_its_start(cpu_share, jobs, warm_up, pays):
     from goral.farm.session import farm_pays
 
+    job_seconds = 0.2                                          # CPU seconds a job
     wall = job_seconds * 2 / cpu_share                         # 2 jobs' CPU time, spread at cpu_share cores
-    decided, here, farm = farm_pays(2, wall, 2 * job_seconds, jobs - 2, workers=2)
+    decided, here, farm = farm_pays(2, wall, 2 * job_seconds, jobs - 2, workers=2, warm_up=warm_up)
     assert decided == pays, (here, farm)
     assert here == pytest.approx(wall * (jobs - 2) / 2)
 
