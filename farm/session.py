@@ -121,17 +121,31 @@ FARM_JOB_SECONDS = 0.03
 FARM_EFFICIENCY = 0.97
 
 
-def farm_pays(probed: int, wall: float, cpu: float, remaining: int, workers: int,
-              warm_up: float = 0.0) -> tuple[bool, float, float]:
+def farm_pays(probed: int, wall: float, cpu: float, remaining: int, workers: int, warm_up: float = 0.0,
+              idle: float | None = None) -> tuple[bool, float, float]:
     """Whether a local farm of ``workers`` processes would finish ``remaining`` jobs sooner
     than this process, which ran ``probed`` of them in ``wall`` seconds using ``cpu``
     seconds of its threads once warm; with both estimates (seconds here, on the farm).
+
     ``warm_up`` is what this process's first jobs took longer (the ray tracer's build,
-    compiled kernels): every new worker pays it again, side by side."""
+    compiled kernels): every new worker pays it again, side by side. ``idle`` is the
+    machine's idle CPU seconds meanwhile (None: unknown, as if every core were free):
+    workers can only use cores that neither this process nor another one kept busy."""
+    cores = workers if idle is None else min(workers, (cpu + idle) / max(wall, 1e-9))
     here = wall * remaining / probed
-    farm = (FARM_START_SECONDS + warm_up + cpu / probed * remaining / (workers * FARM_EFFICIENCY)
+    farm = (FARM_START_SECONDS + warm_up + cpu / probed * remaining / (max(cores, 1e-9) * FARM_EFFICIENCY)
             + FARM_JOB_SECONDS * remaining / workers)
     return farm < here, here, farm
+
+
+def idle_seconds() -> float | None:
+    """The machine's idle CPU seconds so far, all cores summed (None where unknown)."""
+    try:
+        import psutil
+
+        return float(psutil.cpu_times().idle)
+    except Exception:
+        return None
 
 
 class OnDemandFarm:
@@ -209,15 +223,19 @@ class OnDemandFarm:
             count = usable_cores()
             timed = []                                # a first round of a job per core, then a warm one
             for round_ in range(2):
-                clock, cpu = time.perf_counter(), time.process_time()
+                clock, cpu, idle = time.perf_counter(), time.process_time(), idle_seconds()
                 head += run_here(function, jobs[round_ * count:(round_ + 1) * count],
                                  None if on_done is None else (lambda done, ahead=len(head): on_done(ahead + done)))
-                timed.append((time.perf_counter() - clock, time.process_time() - cpu))
-            (first, _), (wall, cpu) = timed
+                after = idle_seconds()
+                timed.append((time.perf_counter() - clock, time.process_time() - cpu,
+                              None if idle is None or after is None else max(0.0, after - idle)))
+            (first, _, _), (wall, cpu, idle) = timed
             workers = self.options["workers"] or usable_cores()
-            pays, here, farm = farm_pays(count, wall, cpu, len(jobs) - 2 * count, workers, max(0.0, first - wall))
+            pays, here, farm = farm_pays(count, wall, cpu, len(jobs) - 2 * count, workers, max(0.0, first - wall),
+                                         idle)
             self.decisions.append({"job": function.__name__, "jobs": len(jobs), "probed": 2 * count,
-                                   "warm_up_seconds": max(0.0, first - wall), "seconds_here": here,
+                                   "warm_up_seconds": max(0.0, first - wall), "cpu_seconds": cpu,
+                                   "idle_seconds": idle, "wall_seconds": wall, "seconds_here": here,
                                    "seconds_on_farm": farm, "started": pays})
             if pays:
                 self.start(function.__name__)

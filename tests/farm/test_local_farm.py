@@ -519,6 +519,10 @@ def test_a_local_farm_pays_where_threads_leave_cores_idle_by_more_than_its_start
     decided, here, farm = farm_pays(2, wall, 2 * job_seconds, jobs - 2, workers=2, warm_up=warm_up)
     assert decided == pays, (here, farm)
     assert here == pytest.approx(wall * (jobs - 2) / 2)
+    if pays:                                                   # the idle cores were another program's
+        assert not farm_pays(2, wall, 2 * job_seconds, jobs - 2, workers=2, warm_up=warm_up, idle=0.0)[0]
+        free = 2 * wall - 2 * job_seconds                      # no other program: the rest of 2 cores idle
+        assert farm_pays(2, wall, 2 * job_seconds, jobs - 2, workers=2, warm_up=warm_up, idle=free)[0]
 
 
 def bake_losing_the_scheduler(tmp_path, *flags) -> tuple[int, str, Path]:
