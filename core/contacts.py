@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import clipping
 from .polygons import convex_faces, triangulate
 from .scene import CheckedScene
 
@@ -206,44 +207,25 @@ def _plane_frame(normal: np.ndarray) -> np.ndarray:
 
 def _cut(polygon: np.ndarray, outlines: list[np.ndarray], frame: np.ndarray) -> list[np.ndarray]:
     """A convex polygon (m, d) cut by the outlines (as seen along the plane's normal) into
-    convex parts; [polygon] when no outline crosses it."""
-    area = _area(polygon[:, :3] @ frame.T)
-    parts = [polygon]
-    for flat in outlines:
-        parts = [piece for part in parts for piece in _cut_one(part, flat, frame, area)]
-    return parts
+    convex parts; [polygon] when no outline crosses it (compiled: core/clipping.py)."""
+    return list(clipping.cut(np.ascontiguousarray(polygon, np.float64), *_packed(outlines),
+                             np.ascontiguousarray(frame, np.float64), SLIVER))
 
 
 def _under(polygon: np.ndarray, outlines: list[np.ndarray], frame: np.ndarray) -> bool:
     """Whether a part (wholly inside or outside each outline) lies under one: its centroid."""
-    centre = polygon[:, :3].mean(axis=0) @ frame.T
-    for flat in outlines:
-        edges = np.concatenate([flat[1:], flat[:1]]) - flat
-        if np.all(edges[:, 0] * (centre[1] - flat[:, 1]) - edges[:, 1] * (centre[0] - flat[:, 0]) >= 0):
-            return True
-    return False
+    return bool(clipping.under(np.ascontiguousarray(polygon, np.float64), *_packed(outlines),
+                               np.ascontiguousarray(frame, np.float64)))
+
+
+def _packed(outlines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Outlines as the compiled code takes them: all corners (t, 2), and where each starts."""
+    return (np.concatenate(outlines).astype(np.float64),
+            np.cumsum([0] + [len(flat) for flat in outlines]).astype(np.int64))
 
 
 def _counter_clockwise(flat: np.ndarray) -> np.ndarray:
     return flat[::-1] if _signed_area(flat) < 0 else flat
-
-
-def _cut_one(polygon, outline, frame, area):
-    """A convex polygon cut by one convex outline (k, 2), counter-clockwise: the part inside
-    and, for each outline edge, the part outside it and inside the edges before it."""
-    inside, parts = polygon, []
-    for k in range(len(outline)):
-        a, b = outline[k], outline[(k + 1) % len(outline)]
-        outward = np.array([b[1] - a[1], a[0] - b[0]])          # right of a→b: outside
-        beyond = _clip(inside, frame, outward, float(outward @ a))
-        if len(beyond) >= 3 and _area(beyond[:, :3] @ frame.T) > SLIVER * area:
-            parts.append(beyond)
-        inside = _clip(inside, frame, -outward, float(-outward @ a))
-        if len(inside) < 3 or _area(inside[:, :3] @ frame.T) <= SLIVER * area:
-            return [polygon]      # the outline does not overlap it: nothing to cut
-    if not parts:
-        return [polygon]          # inside the outline altogether
-    return [inside] + parts
 
 
 def _clip(polygon, frame, direction, limit):

@@ -106,3 +106,48 @@ def test_without_the_cut_the_gap_would_leak(monkeypatch):
     two_floor, _ = floor_and_ceiling(panel_under_ceiling(two_sided=True))
     one_floor, _ = floor_and_ceiling(panel_under_ceiling(two_sided=False))
     assert two_floor[0] > 1.1 * one_floor[0]
+
+
+def convex(rng, corners: int, centre, radius) -> np.ndarray:
+    """A random convex polygon, counter-clockwise: corners at sorted angles on a circle."""
+    angles = np.sort(rng.uniform(0, 2 * np.pi, corners))
+    return np.column_stack([centre[0] + radius * np.cos(angles), centre[1] + radius * np.sin(angles)])
+
+
+def test_a_piece_cut_by_outlines_is_tiled_by_convex_parts_each_inside_or_outside_every_outline():
+    """The compiled cutting (core/clipping.py) on random convex pieces and outlines: the
+    parts cover the piece (their areas sum to its area), each is convex, each lies wholly
+    inside or wholly outside every outline, and the texture coordinates carried along stay
+    the positions' own linear function."""
+    from goral.core import clipping
+
+    rng = np.random.default_rng(7)
+    frame = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    cut_any = 0
+    for _ in range(200):
+        flat = convex(rng, int(rng.integers(3, 7)), rng.uniform(-0.2, 0.2, 2), rng.uniform(0.5, 1.0))
+        piece = np.column_stack([flat, np.zeros(len(flat)), 2 * flat[:, 0] + 1, flat[:, 1] - flat[:, 0]])
+        outlines = [convex(rng, int(rng.integers(3, 6)), rng.uniform(-1, 1, 2), rng.uniform(0.1, 0.6))
+                    for _ in range(int(rng.integers(1, 4)))]
+        parts = contacts._cut(piece, outlines, frame)
+        cut_any += len(parts) > 1
+        total = sum(clipping.plane_area(part, frame) for part in parts)
+        assert total == pytest.approx(clipping.plane_area(piece, frame), rel=1e-9)
+        for part in parts:
+            xy = part[:, :2]
+            edges = np.roll(xy, -1, axis=0) - xy
+            turns = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+            assert np.all(turns >= -1e-12), "a part is not convex"
+            np.testing.assert_allclose(part[:, 3], 2 * part[:, 0] + 1, atol=1e-12)
+            np.testing.assert_allclose(part[:, 4], part[:, 1] - part[:, 0], atol=1e-12)
+            area = clipping.plane_area(part, frame)
+            for outline in outlines:                            # its overlap with the outline: none or all
+                inner = part
+                for a, b in zip(outline, np.roll(outline, -1, axis=0)):
+                    if len(inner) >= 3:
+                        inner = clipping.clip(inner, frame, a[1] - b[1], b[0] - a[0], (a[1] - b[1]) * a[0]
+                                              + (b[0] - a[0]) * a[1])
+                overlap = clipping.plane_area(inner, frame) if len(inner) >= 3 else 0.0
+                slack = 4 * contacts.SLIVER * clipping.plane_area(piece, frame)     # slivers stay uncut
+                assert overlap <= slack or overlap >= area - slack, (overlap, area)
+    assert cut_any > 50                                          # the cases cut something
