@@ -231,8 +231,8 @@ class OnDemandFarm:
                               None if idle is None or after is None else max(0.0, after - idle)))
             (first, _, _), (wall, cpu, idle) = timed
             workers = self.options["workers"] or usable_cores()
-            pays, here, farm = farm_pays(count, wall, cpu, len(jobs) - 2 * count, workers, max(0.0, first - wall),
-                                         idle)
+            pays, here, farm = farm_pays(count, wall, cpu, max(0, len(jobs) - 2 * count), workers,
+                                         max(0.0, first - wall), idle)
             self.decisions.append({"job": function.__name__, "jobs": len(jobs), "probed": 2 * count,
                                    "warm_up_seconds": max(0.0, first - wall), "cpu_seconds": cpu,
                                    "idle_seconds": idle, "wall_seconds": wall, "seconds_here": here,
@@ -254,8 +254,7 @@ class OnDemandFarm:
     def _probes(self, function, jobs) -> bool:
         """Whether this stage is measured before a local farm is started for it."""
         return (self._runner is None and self.lost is None and not self.always and self.near
-                and getattr(function, "__name__", "") in HEAVY_JOBS
-                and len(jobs) >= max(FARM_MIN_JOBS, 2 * usable_cores() + 1))
+                and getattr(function, "__name__", "") in HEAVY_JOBS and len(jobs) >= FARM_MIN_JOBS)
 
     def start(self, reason: str = "") -> None:
         """Starts (or reaches) the farm now, unless it runs or was given up: for ``reason``,
