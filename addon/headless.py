@@ -290,6 +290,7 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
                    "residual": float(result.solution.residual)},
         "form_factor_cache": result.cache_status,
         "gather_cache": result.gather_cache_status,
+        "bright_patches": 0 if result.bright is None else len(result.bright.columns),
         "skipped_faces": result.checked.skipped_faces,
         "objects": objects,
     }

@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import adaptive, formfactors, gather, glossy, layers, lighting, methods, shading, solvers, sparse
+from . import adaptive, bright, formfactors, gather, glossy, layers, lighting, methods, shading, solvers, sparse
 from .cache import FormFactorCache, cache_key
 from .errors import CacheError, SceneError
 from .formfactors import FormFactorSettings
@@ -126,6 +126,8 @@ class BakeSettings:
     refine_passes : rounds of adaptive refinement: patches whose light varies across them
         by more than ``refine_threshold`` (relative) split 2×2, down to patch_size / 8,
         while the elements stay within ``element_budget`` (None: 4× the initial patches)
+    bright_patches : at most this many of the brightest patches are integrated exactly at
+        the gather's nodes instead of sampled by its rays (``core/bright.py``); 0: none
     """
 
     patch_size: float = 0.1
@@ -141,6 +143,7 @@ class BakeSettings:
     pixel_emitters: bool = False
     refine_threshold: float = 0.5
     element_budget: int | None = None
+    bright_patches: int = bright.MOST
 
 
 @dataclass
@@ -177,6 +180,7 @@ class Bake:
     elements : {"initial": patches subdivision made, "final": after adaptive refinement}
     backlit : (k,) int64 ids of the objects lit on the backs of their faces, whose corners
         show the back side (``shading.backlit_objects``)
+    bright : the gather's brightest patches and their exact rows (None without a gather)
     warnings : one-line messages for the user (a discarded cache file, say)
     """
 
@@ -207,6 +211,7 @@ class Bake:
     gather_cache_status: str = "off"
     elements: dict = field(default_factory=dict)
     backlit: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    bright: bright.BrightLight | None = None
 
     @property
     def shown(self) -> np.ndarray:
@@ -395,6 +400,8 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         result = _bake_elements(scene, checked, finer, settings, run, progress, cache, announce, None, 0.0,
                                 preview)
         earlier.matrix.release()
+        if earlier.bright is not None:
+            earlier.bright.release()
         result.seconds = {k: result.seconds[k] + earlier.seconds.get(k, 0.0) for k in result.seconds}
         result.rays += earlier.rays
         result.warnings = earlier.warnings + result.warnings
@@ -481,7 +488,7 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
     if preview is not None:
         preview("solved", _corner_preview(patches, irradiance))
     clock = time.perf_counter()
-    found = node_direct = node_lamp_direct = None
+    found = node_direct = node_lamp_direct = lit = None
     gather_status = "off"
     if settings.gather_rays > 0:
         if same and reuse.gather is not None and reuse.gather.rays == settings.gather_rays:
@@ -494,7 +501,14 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
             before = geometry.tracer.all_rays
             node_lamp_direct, node_direct = _node_direct(geometry, scene, exact_faces, found, settings, run)
             rays += geometry.tracer.all_rays - before
-        node_irradiance = (gather.irradiance(found, node_direct, solution.radiosity - exact_own, scene.sky)
+        exitance = solution.radiosity - exact_own
+        earlier = (reuse.bright if same and found is reuse.gather and reuse.bright is not None
+                   and reuse.settings.bright_patches == settings.bright_patches else None)
+        lit = bright.bright_light(geometry, found, exitance, settings.form_factors.seed, run,
+                                  settings.bright_patches, earlier)
+        rays += 0 if lit is earlier else lit.rays_cast
+        node_irradiance = (gather.irradiance(found, node_direct, lit.sampled(exitance), scene.sky)
+                           + lit.product(exitance, len(found.frames))
                            + shading.node_values(patches, sent.landed)) / np.pi
         rays += found.rays_cast if gather_status != "reused" else 0
         node_radiance = (shading.node_values(patches, patches.shown()) * node_irradiance
@@ -510,7 +524,7 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
                 node_radiance, node_irradiance, shading.corner_values(patches, node_radiance, back),
                 shading.corner_values(patches, node_irradiance, back), seconds, rays, cache_status, warnings,
                 plan.method, found, key, settings, lights_key, node_direct, node_lamp_direct, gather_status,
-                backlit=backlit)
+                backlit=backlit, bright=lit)
 
 
 def _node_direct(geometry, scene, exact_faces, found, settings: BakeSettings, run) -> tuple:

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Callable
 
+from .bright import MOST as BRIGHT_PATCHES
 from .errors import SceneError
 from .formfactors import FormFactorSettings
 from .sparse import estimated_bytes
@@ -82,14 +83,16 @@ def estimate(method: str, patch_count: float, settings: FormFactorSettings, gath
              solver: str | None = None) -> int:
     """Peak bytes of a bake of ``patch_count`` patches by ``method`` (and, dense, ``solver``),
     with a final gather of ``gather_rays`` per node (about one node per patch; its rows
-    are kept like F's)."""
+    are kept like F's, and beside them those of the brightest patches, core/bright.py)."""
     if method == "dense":
         matrix = dense_bytes_per_entry(solver) * float(patch_count) * float(patch_count)
     elif method == "sparse":
         matrix = estimated_bytes(patch_count, settings)
     else:
         raise SceneError(f"unknown light-transport method {method!r}: use one of {', '.join(CHOICES)}")
-    gather = estimated_bytes(patch_count, replace(settings, rays=gather_rays)) + 24 * patch_count if gather_rays else 0
+    # The gather's rows, each node's point, and its float32 row of the brightest patches' light.
+    gather = (estimated_bytes(patch_count, replace(settings, rays=gather_rays)) + (24 + 4 * BRIGHT_PATCHES) * patch_count
+              if gather_rays else 0)
     return _whole(matrix + gather + PATCH_BYTES * patch_count + FIXED_BYTES)
 
 

@@ -1,0 +1,250 @@
+"""Smoothness of Goral's renders of a Lambert Cornell box whose lamp is an Emission quad just under the ceiling.
+
+Usage::
+
+    .venv/bin/python -P bench/blotches.py [--scales 0.3 3 30] [--gaps-mm 0.1 10 20]
+        [--resolution 192] [--reference-samples 2048] [--quality medium]
+        [--goral-args="--gather-rays 1024"] [--out out/bench/blotches]
+
+Each scene is Cornell's measured box scaled to ``scale`` metres, every surface a Diffuse
+BSDF (roughness 0: Lambert) with no backface culling, lit only by its lamp: a quad with
+an Emission shader alone (no BSDF, so black, and two-sided) ``gap`` millimetres under the
+ceiling, 105×130 mm per 0.56 m of box, radiance (17, 12, 4)·(0.56 / scale)² so the
+room's light is the same at every scale. Such a lamp lights the ceiling right above it
+with nearly its own radiance: a small, very bright surface that passes its light on
+through a few rays, where blotches come from.
+
+Cycles renders the reference (``tests/scenes/cycles_reference.py``, seed 1, 64 diffuse
+bounces) once per scene and resolution; it is kept in ``--out`` (or ``--references``) and
+reused, so a run of other code or settings against the same references takes minutes. Goral bakes
+with ``python -m goral bake --quality Q --render`` (``bench/cycles_compare.py``'s
+``bake_goral``). The errors are ``bench/cycles_compare.py``'s: relative L1 per pixel and
+on 8×8-pixel block means over the pixels that see lit geometry (the lamp and its 3×3
+neighbourhood left out); and each object's mean over its interior pixels, against Cycles'.
+Writes results.json and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # run with -P: find bench/cycles_compare.py
+import cycles_compare as cc  # noqa: E402
+from goral.core import samples
+
+ROOT = Path(__file__).resolve().parents[1]
+CORNELL = 0.5592                                   # the measured box's depth, metres
+LAMP = (17.0, 12.0, 4.0)
+
+
+def lambert(name: str, colour) -> bpy.types.Material:
+    """A Diffuse BSDF of roughness 0 (Lambert), as an artist picks it from the Add menu."""
+    material = bpy.data.materials.new(name)
+    tree = material.node_tree
+    tree.nodes.remove(tree.nodes["Principled BSDF"])
+    node = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    node.inputs["Color"].default_value = (*colour, 1.0)
+    node.inputs["Roughness"].default_value = 0.0
+    tree.links.new(node.outputs["BSDF"], tree.nodes["Material Output"].inputs["Surface"])
+    material.diffuse_color = (*colour, 1.0)
+    return material
+
+
+def emission(name: str, radiance) -> bpy.types.Material:
+    """An Emission shader alone: black and two-sided in Cycles."""
+    radiance = np.asarray(radiance, float)
+    material = bpy.data.materials.new(name)
+    tree = material.node_tree
+    tree.nodes.remove(tree.nodes["Principled BSDF"])
+    node = tree.nodes.new("ShaderNodeEmission")
+    node.inputs["Color"].default_value = (*(radiance / radiance.max()), 1.0)
+    node.inputs["Strength"].default_value = float(radiance.max())
+    tree.links.new(node.outputs["Emission"], tree.nodes["Material Output"].inputs["Surface"])
+    return material
+
+
+def mesh(scene, name: str, polygons, material) -> bpy.types.Object:
+    vertices = np.concatenate(polygons)
+    faces, start = [], 0
+    for polygon in polygons:
+        faces.append(tuple(range(start, start + len(polygon))))
+        start += len(polygon)
+    data = bpy.data.meshes.new(name)
+    data.from_pydata(vertices.tolist(), [], faces)
+    data.materials.append(material)
+    data.update()
+    obj = bpy.data.objects.new(name, data)
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def lamp_box(scale: float, gap: float, resolution: int, lamp_scale: float = 1.0) -> bpy.types.Scene:
+    """The scene of the module docstring: a ``scale``-metre Lambert Cornell box, its
+    Emission-only lamp ``gap`` metres under the ceiling (``lamp_scale`` × its size); the
+    camera sees it square at ``resolution`` pixels."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    factor = scale / CORNELL
+    arrays = samples.cornell_box()
+    polygons = [np.asarray(p, float) * factor for p in cc_polygons(arrays)]
+    names = list(samples._CORNELL_MM)
+    white = lambert("White", samples.WHITE)
+    colours = {"left": lambert("Red", samples.RED), "right": lambert("Green", samples.GREEN)}
+    titles = {"floor": "Floor", "ceiling": "Ceiling", "back": "Back Wall", "left": "Left Wall",
+              "right": "Right Wall"}
+    ceiling = polygons[names.index("ceiling")][0][2]
+    for key, polygon in zip(names, polygons):
+        if key == "light":
+            centre = polygon.mean(axis=0)
+            quad = centre + lamp_scale * (polygon - centre)
+            quad[:, 2] = ceiling - gap
+            radiance = np.asarray(LAMP) / factor ** 2
+            mesh(scene, "Lamp", [quad], emission("Lamp", radiance))
+        else:
+            mesh(scene, titles[key], [polygon], colours.get(key, white))
+    blocks = polygons[len(names):]
+    mesh(scene, "Short Block", blocks[:5], white)
+    mesh(scene, "Tall Block", blocks[5:], white)
+    camera = samples.cornell_camera(resolution, resolution)
+    matrix = np.asarray(camera.matrix_world, float).copy()
+    matrix[:3, 3] *= factor
+    data = bpy.data.cameras.new("Camera")
+    data.lens, data.sensor_width, data.sensor_height = camera.lens_mm, camera.sensor_width_mm, camera.sensor_height_mm
+    data.sensor_fit = camera.sensor_fit
+    data.clip_start, data.clip_end = 0.01 * factor, 100 * factor
+    obj = bpy.data.objects.new("Camera", data)
+    from mathutils import Matrix
+    obj.matrix_world = Matrix(matrix.tolist())
+    scene.collection.objects.link(obj)
+    scene.camera = obj
+    scene.render.resolution_x = scene.render.resolution_y = resolution
+    scene.render.resolution_percentage = 100
+    scene.world = bpy.data.worlds.new("World")
+    scene.world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.0
+    return scene
+
+
+def cc_polygons(arrays) -> list[np.ndarray]:
+    """The faces of a core scene as (k, 3) corner arrays."""
+    starts = arrays.face_starts
+    return [arrays.vertices[arrays.corner_vertices[a:b]] for a, b in zip(starts[:-1], starts[1:])]
+
+
+def object_errors(image, reference) -> dict[str, float]:
+    """Each object's mean over its interior pixels (eroded by one), relative to Cycles', pooled bands."""
+    ours = cc.cr.per_object_mean(image, reference["object_index"], reference["names"])
+    theirs = cc.cr.per_object_mean(reference["radiance"], reference["object_index"], reference["names"])
+    return {name: float(np.sum(ours[name]) / np.sum(theirs[name]) - 1) for name in theirs
+            if name in ours and np.sum(theirs[name]) > 0 and name != "Lamp"}
+
+
+def evened(image, reference) -> np.ndarray:
+    """The image with each object's pixels scaled so its mean is Cycles': what is left of
+    the block error is the light's shape (blotches), not each object's overall level."""
+    image = np.array(image, np.float64)
+    index = reference["object_index"]
+    for name, error in object_errors(image, reference).items():
+        number = next(k for k, v in reference["names"].items() if v == name)
+        image[index == number] /= 1 + error
+    return image
+
+
+def run_scene(scale: float, gap_mm: float, args, out: Path) -> dict:
+    name = f"box{scale:g}m_gap{gap_mm:g}mm_{args.resolution}px"
+    folder = out / name
+    folder.mkdir(parents=True, exist_ok=True)
+    scene = lamp_box(scale, gap_mm / 1000, args.resolution)
+    source = folder / "scene.blend"
+    bpy.context.preferences.filepaths.save_version = 0
+    bpy.ops.wm.save_as_mainfile(filepath=str(source), compress=True)
+    reference_path = (args.references or out) / name / f"cycles_{args.reference_samples}.npz"
+    reference_path.parent.mkdir(parents=True, exist_ok=True)
+    if reference_path.exists():
+        stored = np.load(reference_path, allow_pickle=True)
+        reference = {"radiance": stored["radiance"], "object_index": stored["object_index"],
+                     "names": stored["names"].item()}
+        reference_seconds = float(stored["seconds"])
+    else:
+        passes, reference_seconds = cc.render_cycles(bpy.context.scene, args.reference_samples, 1,
+                                                     (args.resolution,) * 2, cc.cr.DEFAULT_BOUNCES,
+                                                     args.threads, folder / "cycles_reference.exr")
+        reference = {k: passes[k] for k in ("radiance", "object_index", "names")}
+        np.savez_compressed(reference_path, radiance=reference["radiance"], object_index=reference["object_index"],
+                            names=np.array(reference["names"], dtype=object), seconds=reference_seconds)
+    mask = cc.lit_mask(reference, ["Lamp"])
+    if args.measure_only:                      # the bake of an earlier run, measured again
+        report = json.loads((folder / f"goral_{args.quality}_report.json").read_text())
+        baked = {"wall_seconds": float("nan"), "patches": report["patches"], "stage_seconds": report["stages"],
+                 "image": cc.read_exr(folder / f"goral_{args.quality}.exr")}
+    else:
+        baked = cc.bake_goral(source, args.quality, (args.resolution,) * 2, shlex.split(args.goral_args), folder)
+    image = baked.pop("image", None)
+    row = {"scene": name, "scale_m": scale, "gap_mm": gap_mm, "reference_seconds": reference_seconds,
+           "wall_seconds": baked["wall_seconds"], "patches": baked.get("patches"),
+           "stage_seconds": baked.get("stage_seconds")}
+    if image is None:
+        row["failure"] = baked.get("failure")
+        return row
+    row.update(cc.errors(image, reference["radiance"], mask, 8))
+    row["objects"] = object_errors(image, reference)
+    row["block_shape"] = cc.errors(evened(image, reference), reference["radiance"], mask, 8)["block"]
+    row["worst_object"] = max(row["objects"].values(), key=abs)
+    return row
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| scene | patches | seconds | per pixel | 8×8 blocks | blocks, means evened | worst object mean | objects |",
+             "|---|---:|---:|---:|---:|---:|---:|---|"]
+    for row in rows:
+        if "failure" in row:
+            lines.append(f"| {row['scene']} | | {row['wall_seconds']:.1f} | FAILED: {row['failure']} | | | | |")
+            continue
+        objects = ", ".join(f"{k} {100 * v:+.1f}" for k, v in sorted(row["objects"].items()))
+        lines.append(f"| {row['scene']} | {row['patches']} | {row['wall_seconds']:.1f} | "
+                     f"{100 * row['pixel']:.2f} % | {100 * row['block']:.2f} % | {100 * row['block_shape']:.2f} % | "
+                     f"{100 * row['worst_object']:+.2f} % | {objects} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scales", type=float, nargs="+", default=[0.3, 3.0, 30.0])
+    parser.add_argument("--gaps-mm", type=float, nargs="+", default=[0.1, 10.0, 20.0])
+    parser.add_argument("--resolution", type=int, default=192)
+    parser.add_argument("--reference-samples", type=int, default=2048)
+    parser.add_argument("--quality", default="medium", choices=("draft", "medium", "high"))
+    parser.add_argument("--goral-args", default="")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path("out/bench/blotches"))
+    parser.add_argument("--references", type=Path,
+                        help="the folder of an earlier run whose Cycles references to use (and add to); default --out")
+    parser.add_argument("--measure-only", action="store_true",
+                        help="measure the images an earlier run left in --out again, without baking")
+    args = parser.parse_args(argv)
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    rows = []
+    for scale in args.scales:
+        for gap in args.gaps_mm:
+            rows.append(run_scene(scale, gap, args, out))
+            print(markdown(rows[-1:]).splitlines()[-1], flush=True)
+    results = {"command": shlex.join([sys.executable, *sys.argv]), "quality": args.quality,
+               "goral_args": args.goral_args, "resolution": args.resolution,
+               "reference_samples": args.reference_samples, "rows": rows,
+               "seconds": time.perf_counter() - started}
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
