@@ -3,16 +3,15 @@
 Usage::
 
     .venv/bin/python -P bench/blotches.py [--scales 0.3 3 30] [--gaps-mm 0.1 10 20]
-        [--resolution 192] [--reference-samples 2048] [--quality medium]
-        [--goral-args="--gather-rays 1024"] [--out out/bench/blotches]
+        [--resolution 128] [--reference-samples 2048] [--quality medium]
+        [--goral-args="--gather-rays 1024"] [--out out/bench/blotches] [--references DIR]
+        [--measure-only]
 
-Each scene is Cornell's measured box scaled to ``scale`` metres, every surface a Diffuse
-BSDF (roughness 0: Lambert) with no backface culling, lit only by its lamp: a quad with
-an Emission shader alone (no BSDF, so black, and two-sided) ``gap`` millimetres under the
-ceiling, 105×130 mm per 0.56 m of box, radiance (17, 12, 4)·(0.56 / scale)² so the
-room's light is the same at every scale. Such a lamp lights the ceiling right above it
-with nearly its own radiance: a small, very bright surface that passes its light on
-through a few rays, where blotches come from.
+Each scene is ``tests/scenes/lamp_boxes.py``'s: Cornell's measured box scaled to
+``scale`` metres, Lambert walls, no backface culling, lit only by an Emission-only quad
+(black, two-sided) ``gap`` millimetres under the ceiling. Such a lamp lights the ceiling
+right above and round it with nearly its own radiance: a small, very bright surface that
+passes its light on through a few rays, where blotches come from.
 
 Cycles renders the reference (``tests/scenes/cycles_reference.py``, seed 1, 64 diffuse
 bounces) once per scene and resolution; it is kept in ``--out`` (or ``--references``) and
@@ -20,13 +19,16 @@ reused, so a run of other code or settings against the same references takes min
 with ``python -m goral bake --quality Q --render`` (``bench/cycles_compare.py``'s
 ``bake_goral``). The errors are ``bench/cycles_compare.py``'s: relative L1 per pixel and
 on 8×8-pixel block means over the pixels that see lit geometry (the lamp and its 3×3
-neighbourhood left out); and each object's mean over its interior pixels, against Cycles'.
-Writes results.json and prints a Markdown table.
+neighbourhood left out); each object's mean over its interior pixels, against Cycles';
+and the smoothness measure, the block error once each object's pixels are scaled to
+Cycles' mean (``evened``): what is left is the light's shape, blotches, not each object's
+overall level. Writes results.json and prints a Markdown table.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import shlex
 import sys
@@ -38,104 +40,20 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))   # run with -P: find bench/cycles_compare.py
 import cycles_compare as cc  # noqa: E402
-from goral.core import samples
 
 ROOT = Path(__file__).resolve().parents[1]
-CORNELL = 0.5592                                   # the measured box's depth, metres
-LAMP = (17.0, 12.0, 4.0)
 
 
-def lambert(name: str, colour) -> bpy.types.Material:
-    """A Diffuse BSDF of roughness 0 (Lambert), as an artist picks it from the Add menu."""
-    material = bpy.data.materials.new(name)
-    tree = material.node_tree
-    tree.nodes.remove(tree.nodes["Principled BSDF"])
-    node = tree.nodes.new("ShaderNodeBsdfDiffuse")
-    node.inputs["Color"].default_value = (*colour, 1.0)
-    node.inputs["Roughness"].default_value = 0.0
-    tree.links.new(node.outputs["BSDF"], tree.nodes["Material Output"].inputs["Surface"])
-    material.diffuse_color = (*colour, 1.0)
-    return material
+def load_lamp_boxes():
+    """tests/scenes/lamp_boxes.py, imported by path (tests/ is not a package): the scenes."""
+    path = ROOT / "tests" / "scenes" / "lamp_boxes.py"
+    spec = importlib.util.spec_from_file_location("lamp_boxes", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def emission(name: str, radiance) -> bpy.types.Material:
-    """An Emission shader alone: black and two-sided in Cycles."""
-    radiance = np.asarray(radiance, float)
-    material = bpy.data.materials.new(name)
-    tree = material.node_tree
-    tree.nodes.remove(tree.nodes["Principled BSDF"])
-    node = tree.nodes.new("ShaderNodeEmission")
-    node.inputs["Color"].default_value = (*(radiance / radiance.max()), 1.0)
-    node.inputs["Strength"].default_value = float(radiance.max())
-    tree.links.new(node.outputs["Emission"], tree.nodes["Material Output"].inputs["Surface"])
-    return material
-
-
-def mesh(scene, name: str, polygons, material) -> bpy.types.Object:
-    vertices = np.concatenate(polygons)
-    faces, start = [], 0
-    for polygon in polygons:
-        faces.append(tuple(range(start, start + len(polygon))))
-        start += len(polygon)
-    data = bpy.data.meshes.new(name)
-    data.from_pydata(vertices.tolist(), [], faces)
-    data.materials.append(material)
-    data.update()
-    obj = bpy.data.objects.new(name, data)
-    scene.collection.objects.link(obj)
-    return obj
-
-
-def lamp_box(scale: float, gap: float, resolution: int, lamp_scale: float = 1.0) -> bpy.types.Scene:
-    """The scene of the module docstring: a ``scale``-metre Lambert Cornell box, its
-    Emission-only lamp ``gap`` metres under the ceiling (``lamp_scale`` × its size); the
-    camera sees it square at ``resolution`` pixels."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    factor = scale / CORNELL
-    arrays = samples.cornell_box()
-    polygons = [np.asarray(p, float) * factor for p in cc_polygons(arrays)]
-    names = list(samples._CORNELL_MM)
-    white = lambert("White", samples.WHITE)
-    colours = {"left": lambert("Red", samples.RED), "right": lambert("Green", samples.GREEN)}
-    titles = {"floor": "Floor", "ceiling": "Ceiling", "back": "Back Wall", "left": "Left Wall",
-              "right": "Right Wall"}
-    ceiling = polygons[names.index("ceiling")][0][2]
-    for key, polygon in zip(names, polygons):
-        if key == "light":
-            centre = polygon.mean(axis=0)
-            quad = centre + lamp_scale * (polygon - centre)
-            quad[:, 2] = ceiling - gap
-            radiance = np.asarray(LAMP) / factor ** 2
-            mesh(scene, "Lamp", [quad], emission("Lamp", radiance))
-        else:
-            mesh(scene, titles[key], [polygon], colours.get(key, white))
-    blocks = polygons[len(names):]
-    mesh(scene, "Short Block", blocks[:5], white)
-    mesh(scene, "Tall Block", blocks[5:], white)
-    camera = samples.cornell_camera(resolution, resolution)
-    matrix = np.asarray(camera.matrix_world, float).copy()
-    matrix[:3, 3] *= factor
-    data = bpy.data.cameras.new("Camera")
-    data.lens, data.sensor_width, data.sensor_height = camera.lens_mm, camera.sensor_width_mm, camera.sensor_height_mm
-    data.sensor_fit = camera.sensor_fit
-    data.clip_start, data.clip_end = 0.01 * factor, 100 * factor
-    obj = bpy.data.objects.new("Camera", data)
-    from mathutils import Matrix
-    obj.matrix_world = Matrix(matrix.tolist())
-    scene.collection.objects.link(obj)
-    scene.camera = obj
-    scene.render.resolution_x = scene.render.resolution_y = resolution
-    scene.render.resolution_percentage = 100
-    scene.world = bpy.data.worlds.new("World")
-    scene.world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.0
-    return scene
-
-
-def cc_polygons(arrays) -> list[np.ndarray]:
-    """The faces of a core scene as (k, 3) corner arrays."""
-    starts = arrays.face_starts
-    return [arrays.vertices[arrays.corner_vertices[a:b]] for a, b in zip(starts[:-1], starts[1:])]
+lamp_box = load_lamp_boxes().lamp_box
 
 
 def object_errors(image, reference) -> dict[str, float]:
@@ -218,7 +136,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scales", type=float, nargs="+", default=[0.3, 3.0, 30.0])
     parser.add_argument("--gaps-mm", type=float, nargs="+", default=[0.1, 10.0, 20.0])
-    parser.add_argument("--resolution", type=int, default=192)
+    parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--reference-samples", type=int, default=2048)
     parser.add_argument("--quality", default="medium", choices=("draft", "medium", "high"))
     parser.add_argument("--goral-args", default="")
