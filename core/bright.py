@@ -7,7 +7,7 @@ times or none, and the render shows blotches a few patches wide. The patches tha
 the most variance into the gather are taken out of the sampled part (their exitance
 counts zero where a ray lands on them) and integrated at every node instead: the
 contour integral of the patch's polygon times the share of shadow rays to stratified
-points of it that arrive (``lighting.area_irradiance``), so each is counted once.
+points of it that arrive (as ``lighting.area_irradiance`` does), so each is counted once.
 
 What a node receives from them is linear in their exitance: rows D (nodes × chosen
 patches) of form factors with their visibility, kept beside the gather's rows, so a
@@ -20,10 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .formfactors import point_to_polygons
 from .geometry import PatchGeometry
-from .lighting import area_irradiance
-from .sampling import job_rng
-from .scene import AreaEmitters
+# The emitters' own sampling and weighting, so a patch is integrated as an area light is.
+from .lighting import _points_on_polygon, _weighted_visibility
+from .sampling import job_rng, shuffled_strata
 
 # Patches integrated exactly at most; each costs every node a contour integral and
 # SHADOW_RAYS shadow rays. In bench/blotches.py's 3 m box (10 mm gap) 32 were chosen and
@@ -132,20 +133,62 @@ def bright_block(geometry: PatchGeometry, points: np.ndarray, normals: np.ndarra
     """Job: rows ``start:stop`` of D for nodes gathering at ``points`` (r, 3) with ``normals``
     and ``lift`` (r,); the columns ``earlier`` rows of the same nodes hold are taken from them.
 
+    D is what ``lighting.area_irradiance`` gives a patch of radiance 1/π: its contour
+    integral, times the share of shadow rays to stratified points of it that arrive,
+    weighted by their share of it. Here it is taken for GROUP patches at once (one call
+    per patch cost more in numpy's per-call overhead than in arithmetic).
+
     A pure function of its inputs: each patch's shadow rays are keyed by the seed, the
     nodes and the patch, so its column has the same bits whichever others are chosen with it.
     """
     patches = geometry.patches
     values = np.zeros((stop - start, len(columns)), np.float32)
     known = {} if earlier is None else {int(c): k for k, c in enumerate(earlier.columns)}
-    for k, column in enumerate(columns.tolist()):   # one patch at a time: (r, 3) temporaries
+    new = [k for k, column in enumerate(columns.tolist()) if column not in known]
+    for k, column in enumerate(columns.tolist()):
         if column in known:
             values[:, k] = earlier.values[:, known[column]]
-            continue
-        one = AreaEmitters(patches.corners[column:column + 1], np.full((1, 3), 1 / np.pi))
-        values[:, k] = area_irradiance(one, points, normals, job_rng(seed, start, stop, 6, column), geometry,
-                                       shadow_rays, lift, target_lift=geometry.tracer.epsilon)[:, 0]
+    origins = points + lift[:, None] * normals            # shadow rays start off the surface
+    for lo in range(0, len(new), GROUP):
+        group = columns[new[lo:lo + GROUP]]
+        values[:, new[lo:lo + GROUP]] = _form_factors(geometry, points, normals, origins, lift, group,
+                                                      start, stop, shadow_rays, seed).T
     return BrightRows(start, stop, columns, values)
+
+
+# Patches whose contour integrals one call takes: ~1000 nodes × 8 pairs, a few MiB.
+GROUP = 8
+
+
+def _form_factors(geometry, points, normals, origins, lift, group, start, stop, shadow_rays, seed) -> np.ndarray:
+    """Form factor node → patch times its visibility for the patches ``group`` (g,), (g, r)."""
+    patches = geometry.patches
+    r, g = len(points), len(group)
+    corners, facing = patches.corners[group], patches.normals[group]
+    value = point_to_polygons(np.tile(points, (g, 1)), np.tile(normals, (g, 1)), np.repeat(corners, r, axis=0),
+                              np.repeat(facing, r, axis=0)).reshape(g, r)
+    # A node in the patch's plane (a coplanar neighbour) sees it edge-on, where the contour
+    # integral counts all of it: only nodes clearly in front (half the lift rays take).
+    value[np.einsum("grd,gd->gr", points[None] - corners[:, :1], facing) <= 0.5 * lift] = 0.0
+    per_axis = max(1, int(round(np.sqrt(shadow_rays))))
+    count = per_axis * per_axis
+    seen, targets = [], []
+    for k, column in enumerate(group.tolist()):
+        found = np.flatnonzero(value[k] > 0)
+        uv = shuffled_strata(len(found), per_axis, job_rng(seed, start, stop, 6, column)).reshape(-1, 2)
+        targets.append(_points_on_polygon(corners[k], uv) + geometry.tracer.epsilon * facing[k])
+        seen.append(found)
+    if not sum(len(found) for found in seen):
+        return value
+    sources = np.concatenate([np.repeat(origins[found], count, axis=0) for found in seen])
+    blocked = geometry.tracer.occluded(sources, np.concatenate(targets))
+    at = 0
+    for k, found in enumerate(seen):
+        ends = targets[k].reshape(len(found), count, 3)
+        value[k, found] *= _weighted_visibility(points[found], normals[found], ends, facing[k],
+                                                blocked[at:at + len(found) * count].reshape(len(found), count))
+        at += len(found) * count
+    return value
 
 
 def bright_light(geometry: PatchGeometry, found, exitance: np.ndarray, seed: int = 0, run=None,
