@@ -119,7 +119,8 @@ def run_scene(scale: float, gap_mm: float, args, out: Path) -> dict:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| scene | patches | seconds | per pixel | 8×8 blocks | blocks, means evened | worst object mean | objects |",
+    lines = ["| scene | patches | seconds | per pixel | 8×8 blocks | blocks, means evened | worst object mean "
+             "| objects |",
              "|---|---:|---:|---:|---:|---:|---:|---|"]
     for row in rows:
         if "failure" in row:

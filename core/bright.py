@@ -141,13 +141,14 @@ def bright_block(geometry: PatchGeometry, points: np.ndarray, normals: np.ndarra
     A pure function of its inputs: each patch's shadow rays are keyed by the seed, the
     nodes and the patch, so its column has the same bits whichever others are chosen with it.
     """
-    patches = geometry.patches
     values = np.zeros((stop - start, len(columns)), np.float32)
     known = {} if earlier is None else {int(c): k for k, c in enumerate(earlier.columns)}
-    new = [k for k, column in enumerate(columns.tolist()) if column not in known]
+    new = []
     for k, column in enumerate(columns.tolist()):
         if column in known:
             values[:, k] = earlier.values[:, known[column]]
+        else:
+            new.append(k)
     origins = points + lift[:, None] * normals            # shadow rays start off the surface
     for lo in range(0, len(new), GROUP):
         group = columns[new[lo:lo + GROUP]]

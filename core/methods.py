@@ -91,8 +91,8 @@ def estimate(method: str, patch_count: float, settings: FormFactorSettings, gath
     else:
         raise SceneError(f"unknown light-transport method {method!r}: use one of {', '.join(CHOICES)}")
     # The gather's rows, each node's point, and its float32 row of the brightest patches' light.
-    gather = (estimated_bytes(patch_count, replace(settings, rays=gather_rays)) + (24 + 4 * BRIGHT_PATCHES) * patch_count
-              if gather_rays else 0)
+    gather = (estimated_bytes(patch_count, replace(settings, rays=gather_rays))
+              + (24 + 4 * BRIGHT_PATCHES) * patch_count if gather_rays else 0)
     return _whole(matrix + gather + PATCH_BYTES * patch_count + FIXED_BYTES)
 
 
