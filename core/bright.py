@@ -168,9 +168,13 @@ def _form_factors(geometry, points, normals, origins, lift, group, start, stop, 
     corners, facing = patches.corners[group], patches.normals[group]
     value = point_to_polygons(np.tile(points, (g, 1)), np.tile(normals, (g, 1)), np.repeat(corners, r, axis=0),
                               np.repeat(facing, r, axis=0)).reshape(g, r)
-    # A node in the patch's plane (a coplanar neighbour) sees it edge-on, where the contour
-    # integral counts all of it: only nodes clearly in front (half the lift rays take).
-    value[np.einsum("grd,gd->gr", points[None] - corners[:, :1], facing) <= 0.5 * lift] = 0.0
+    # A node in the patch's plane (a coplanar neighbour, or on the patch itself) sees it
+    # edge-on, where the contour integral counts all of it: only nodes clearly in front
+    # count, by half the lift rays take plus twice the patch's own warp (a subdivided
+    # pebble's nodes sat up to its bulge off its warped quads' mean planes, and saw them
+    # fill their hemispheres).
+    height = np.einsum("grd,gd->gr", points[None] - patches.centres[group][:, None], facing)
+    value[height <= 0.5 * lift + 2 * geometry.warp[group][:, None]] = 0.0
     per_axis = max(1, int(round(np.sqrt(shadow_rays))))
     count = per_axis * per_axis
     seen, targets = [], []

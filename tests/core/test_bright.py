@@ -159,3 +159,32 @@ def test_a_re_solve_keeps_the_rows_and_gives_a_fresh_bakes_bits():
                          (bake(repainted, quick, reuse=first), bake(repainted, quick))):
         np.testing.assert_array_equal(again.bright.columns, fresh.bright.columns)
         np.testing.assert_array_equal(again.corner_radiance, fresh.corner_radiance)
+
+
+def sphere_of_quads(cuts: int = 4) -> Scene:
+    """A cube's faces cut into cuts² quads with every corner pushed onto the unit sphere:
+    convex, and every quad warped (its corners off one plane), two-sided."""
+    polygons = []
+    steps = np.linspace(-1, 1, cuts + 1)
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            for i in range(cuts):
+                for j in range(cuts):
+                    quad = []
+                    for a, b in ((i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)):
+                        point = np.insert([steps[a], steps[b]], axis, sign)
+                        quad.append(point / np.linalg.norm(point))
+                    quad = np.array(quad)
+                    outward = np.cross(quad[1] - quad[0], quad[2] - quad[0]) @ quad.mean(axis=0) > 0
+                    polygons.append(quad if outward else quad[::-1])
+    return Scene.from_polygons(polygons, rho=(0.6, 0.5, 0.4), two_sided=True, sky=np.ones(3))
+
+
+def test_a_convex_shape_of_warped_quads_under_the_sky_shows_rho_times_the_sky():
+    """Outside, every node sees only sky: L = ρ·L_sky. Inside is dark, so the outside
+    patches are far brighter than what the gather finds on average and are chosen; a node
+    on a warped quad sits off the quad's mean plane and must not see the quad itself (it
+    saw it fill its hemisphere: 1.4-1.6× the sky's light)."""
+    result = bake(sphere_of_quads(), BakeSettings(patch_size=1.0, method="sparse", gather_rays=64))
+    assert len(result.bright.columns) > 0 and np.all(result.patches.side[result.bright.columns] > 0)
+    assert np.allclose(result.corner_radiance, [0.6, 0.5, 0.4], rtol=1e-3)
