@@ -299,7 +299,20 @@ def _run_bake(args: argparse.Namespace) -> int:
 
 
 def _process_started() -> float | None:
-    """When this process began (time.time()): the bake's "start" stage counts from it."""
+    """When this process began (time.time()): the bake's "start" stage counts from it.
+
+    On Linux from the process's start in clock ticks since boot against the uptime (10 ms
+    steps): psutil's create_time adds the boot time, which Linux gives in whole seconds."""
+    import os
+    import time
+
+    try:
+        with open("/proc/self/stat") as stat, open("/proc/uptime") as uptime:
+            ticks = int(stat.read().rsplit(")", 1)[1].split()[19])          # field 22, starttime
+            age = float(uptime.read().split()[0]) - ticks / os.sysconf("SC_CLK_TCK")
+        return time.time() - max(0.0, age)
+    except (OSError, ValueError, IndexError):
+        pass
     try:
         import psutil
 
