@@ -22,6 +22,12 @@ from .scene import CheckedScene
 # Faces count as resting on (or hanging just off) each other when their planes are
 # within this share of the patch size and their normals within ~2.5°.
 GAP_SHARE = 0.01
+# Within this share when either face emits. A two-sided emitter lights the face behind it
+# at full strength (E = π·L through any gap), so a patch across its outline sends that
+# light into the room at gaps far wider than GAP_SHARE: the Cornell box with an Emission
+# lamp 0.8 mm under its ceiling (a medium patch is 4 cm) came out +9.6 % against Cycles,
+# and the room just outside the outline sees only what leaks out at the rim.
+EMITTER_GAP_SHARE = 0.5
 PARALLEL = 0.999
 # Pieces of less than this share of their patch's area are not kept apart (slivers of
 # rounding where an outline runs along a patch edge).
@@ -54,7 +60,7 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
     each cut one replaced by its parts (quads and triangles);
     covered : (k',) bool, the pieces under an outline
     """
-    covers = _covers(checked, GAP_SHARE * patch_size, progress)
+    covers = _covers(checked, GAP_SHARE * patch_size, EMITTER_GAP_SHARE * patch_size, progress)
     covered = np.zeros(len(face), bool)
     if not covers:
         return pieces, face, is_triangle, covered
@@ -123,10 +129,11 @@ def _ticks(progress, total: int):
     return tick
 
 
-def _covers(checked: CheckedScene, gap: float, progress=None) -> dict[int, list[np.ndarray]]:
+def _covers(checked: CheckedScene, gap: float, emitter_gap: float, progress=None) -> dict[int, list[np.ndarray]]:
     """For each face that something rests on or hangs off: the outlines, (m, 3) each, of
-    the faces within ``gap`` in front of it (or behind a two-sided one), nearly parallel;
-    ``progress`` hears how many faces were searched."""
+    the faces within ``gap`` in front of it (or behind a two-sided one), nearly parallel,
+    or within ``emitter_gap`` where either of the two emits; ``progress`` hears how many
+    faces were searched."""
     scene, normals = checked.scene, checked.normals
     usable = np.flatnonzero(checked.usable)
     starts, corners, vertices = scene.face_starts, scene.corner_vertices, scene.vertices
@@ -141,6 +148,8 @@ def _covers(checked: CheckedScene, gap: float, progress=None) -> dict[int, list[
     offset = np.einsum("fd,fd->f", canonical, positions[starts[usable]])
     keys = np.concatenate([np.round(canonical / 0.02).astype(np.int64), sign[:, None].astype(np.int64)], axis=1)
     tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
+    reach = np.where(scene.emission[usable].max(axis=1) > 0, max(gap, emitter_gap), gap)
+    widest = float(reach.max())
     _, group = np.unique(keys, axis=0, return_inverse=True)
     group = group.reshape(-1)
     by_key = {}
@@ -157,15 +166,19 @@ def _covers(checked: CheckedScene, gap: float, progress=None) -> dict[int, list[
             searched += 1
             # The same way round: strictly off the plane (a coplanar face is a neighbour);
             # the other way round: touching counts (a box's bottom on the floor).
-            ranges = [(order, sorted_offset, here + tiny, here + gap + tiny),
-                      (order, sorted_offset, here - gap - tiny, here - tiny)]
+            ranges = [(order, sorted_offset, here + tiny, here + widest + tiny),
+                      (order, sorted_offset, here - widest - tiny, here - tiny)]
             if opposite is not None:
-                ranges.append((*opposite, here - gap - tiny, here + gap + tiny))
+                ranges.append((*opposite, here - widest - tiny, here + widest + tiny))
             for members, offsets, lo, hi in ranges:
-                near = members[np.searchsorted(offsets, lo, "left"):np.searchsorted(offsets, hi, "right")]
-                near = near[np.all((lows[near] <= highs[i] + gap) & (highs[near] >= lows[i] - gap), axis=1)]
-                for j in near:
-                    _consider(found, usable[i], usable[j], scene, normals, gap, tiny)
+                lo, hi = np.searchsorted(offsets, lo, "left"), np.searchsorted(offsets, hi, "right")
+                near, apart = members[lo:hi], np.abs(offsets[lo:hi] - here)
+                pair = np.maximum(reach[near], reach[i])
+                near, pair = near[apart <= pair + tiny], pair[apart <= pair + tiny]
+                meets = np.all((lows[near] <= highs[i] + pair[:, None]) & (highs[near] >= lows[i] - pair[:, None]),
+                               axis=1)
+                for j, within in zip(near[meets], pair[meets]):
+                    _consider(found, usable[i], usable[j], scene, normals, float(within), tiny)
     return found
 
 

@@ -101,8 +101,22 @@ def test_a_two_sided_panel_a_millimetre_under_the_ceiling_gives_the_room_its_fro
     assert two_ceiling == pytest.approx(one_ceiling, rel=0.03)
 
 
+@pytest.mark.parametrize("gap", [0.005, 0.01])
+def test_a_two_sided_panel_some_millimetres_under_the_ceiling_leaks_at_most_its_rim_s_share(gap):
+    """A bound, not a fit: what the panel's back adds to the room must leave through the
+    slit around it, an opening of rim × gap whose radiance is at most the panel's L, so
+    at most π·L·rim·gap beside the front's π·L·area (3.3 % at 5 mm; 6.7 % at 10 mm); the
+    floor gets a share of that. Cut within 1 % of a patch only (2.5 mm here), the patch
+    across the outline sent the lit ceiling's light out: +18 % and +20 %."""
+    two_floor, _ = floor_and_ceiling(panel_under_ceiling(gap=gap, two_sided=True))
+    one_floor, _ = floor_and_ceiling(panel_under_ceiling(gap=gap, two_sided=False))
+    rim, area = 4 * 0.6, 0.6 * 0.6
+    assert 1.0 <= two_floor[0] / one_floor[0] <= 1.0 + rim * gap / area
+
+
 def test_without_the_cut_the_gap_would_leak(monkeypatch):
     monkeypatch.setattr(contacts, "GAP_SHARE", 0.0)
+    monkeypatch.setattr(contacts, "EMITTER_GAP_SHARE", 0.0)
     two_floor, _ = floor_and_ceiling(panel_under_ceiling(two_sided=True))
     one_floor, _ = floor_and_ceiling(panel_under_ceiling(two_sided=False))
     assert two_floor[0] > 1.1 * one_floor[0]
