@@ -156,11 +156,9 @@ def gather_block(geometry: PatchGeometry, frames: NodeFrames, start: int, stop: 
     per_axis = max(1, int(round(np.sqrt(rays))))
     nodes = np.arange(start, stop)
     points = frames.points[nodes].copy()
-    under = _under_a_surface(geometry, frames, nodes)
-    points[under] = geometry.patches.node_positions[nodes[under]]
     first = _cast(geometry, points, frames.normals[nodes], frames.patch[nodes], nodes, per_axis,
                   kernels.stream_key(seed, 3))
-    buried = np.flatnonzero((first[4] > BURIED) & ~under)
+    buried = np.flatnonzero(first[4] > BURIED)
     if len(buried) == 0:
         return GatherRows(sparse.joined([first], start, len(geometry.patches), geometry.tracer.rays_cast - before),
                           points)
@@ -170,23 +168,6 @@ def gather_block(geometry: PatchGeometry, frames: NodeFrames, start: int, stop: 
     rows = sparse.joined([_replace_rows(first, again, buried)], start, len(geometry.patches),
                          geometry.tracer.rays_cast - before)
     return GatherRows(rows, points)
-
-
-def _under_a_surface(geometry, frames, nodes):
-    """(r,) bool: nodes that a surface parts from the point INSET moves them to — the
-    corners of a box sunk into the floor, under it. They gather where they are and take
-    no light, as Cycles bakes them; moved, they gathered the room's (+6.6 % on two boxes
-    sunk 1 mm). A node on a contact line starts on the other surface, not behind it."""
-    start = geometry.patches.node_positions[nodes]
-    step = frames.points[nodes] - start
-    length = np.linalg.norm(step, axis=1)
-    skip = geometry.tracer.epsilon
-    long = length > 2 * skip
-    lift = geometry.lift(frames.patch[nodes])[:, None] * frames.normals[nodes]
-    origins = start + lift + skip * step / np.where(long, length, 1)[:, None]
-    under = np.zeros(len(nodes), bool)
-    under[long] = geometry.tracer.occluded(origins[long], (start + step + lift)[long])
-    return under
 
 
 def _cast(geometry, points, normals, patch, nodes, per_axis, key):
