@@ -28,6 +28,12 @@ GAP_SHARE = 0.01
 # lamp 0.8 mm under its ceiling (a medium patch is 4 cm) came out +9.6 % against Cycles,
 # and the room just outside the outline sees only what leaks out at the rim.
 EMITTER_GAP_SHARE = 0.5
+# A face that passes through another by at most this share of the patch size on one side
+# (a box sunk into the floor, a wall poking through the ceiling), and by more on the other,
+# is cut along it: the inset and the buried nodes' second gather (up to half way to their
+# patch's centre) took its corners across. Deeper crossings (a post through the floor) and
+# faces smaller than that (bevels of modelled furniture, many crossing) keep their patches.
+SUNK_SHARE = 0.25
 PARALLEL = 0.999
 # Pieces of less than this share of their patch's area are not kept apart (slivers of
 # rounding where an outline runs along a patch edge).
@@ -60,6 +66,8 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
     each cut one replaced by its parts (quads and triangles);
     covered : (k',) bool, the pieces under an outline
     """
+    pieces, face, is_triangle = _split_at_crossings(pieces, face, is_triangle, checked, SUNK_SHARE * patch_size,
+                                                    progress)
     covers = _covers(checked, GAP_SHARE * patch_size, EMITTER_GAP_SHARE * patch_size, progress)
     covered = np.zeros(len(face), bool)
     if not covers:
@@ -111,6 +119,103 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
     return (np.concatenate([pieces[kept], padded]), np.concatenate([face[kept], np.array(out_face, np.int64)]),
             np.concatenate([is_triangle[kept], triangle]),
             np.concatenate([covered[kept], np.array(out_covered, bool)]))
+
+
+def _split_at_crossings(pieces, face, is_triangle, checked: CheckedScene, depth: float, progress=None):
+    """Pieces cut along the planes of the faces that pass through them: a box sunk into the
+    floor has its sides cut where the floor meets them. The buried part is then pieces of
+    its own, whose corners gather under the floor and take no light, as Cycles bakes them;
+    in one patch with the open part, the 2 % inset took those corners above the floor (a
+    Cycles vertex bake of two boxes sunk 1 mm: +6.6 % on the boxes), and holding them
+    there darkened the open part, which the render interpolates (−2.4 %)."""
+    crossing = _crossings(checked, depth)
+    if not crossing:
+        return pieces, face, is_triangle
+    scene, normals = checked.scene, checked.normals
+    kept = np.ones(len(face), bool)
+    out = []
+    tick = _ticks(progress, len(crossing))
+    for done, (receiver, planes) in enumerate(crossing.items()):
+        tick(done)
+        frame = _plane_frame(normals[receiver])
+        offset = float(normals[receiver] @ scene.vertices[scene.corner_vertices[scene.face_starts[receiver]]])
+        indices = np.flatnonzero(face == receiver)
+        box_low = np.array([plane[2] for plane in planes])
+        box_high = np.array([plane[3] for plane in planes])
+        corners = pieces[indices, :, :3]
+        meets = np.all((corners.min(axis=1)[:, None] <= box_high[None])
+                       & (corners.max(axis=1)[:, None] >= box_low[None]), axis=2)      # (pieces, planes)
+        for row in np.flatnonzero(meets.any(axis=1)):
+            index = indices[row]
+            polygon = pieces[index, :3 if is_triangle[index] else 4]
+            parts = [polygon]
+            for normal, distance, _, _ in (planes[k] for k in np.flatnonzero(meets[row])):
+                direction = frame @ normal
+                limit = distance - offset * float(normal @ normals[receiver])
+                area = _area(polygon[:, :3] @ frame.T)
+                split = []
+                for part in parts:
+                    sides = [_clip(part, frame, sign * direction, sign * limit) for sign in (1.0, -1.0)]
+                    if all(len(side) >= 3 and _area(side[:, :3] @ frame.T) > SLIVER * area for side in sides):
+                        split.extend(sides)
+                    else:
+                        split.append(part)
+                parts = split
+            if len(parts) == 1:
+                continue
+            kept[index] = False
+            area = _area(polygon[:, :3] @ frame.T)
+            out.extend((receiver, small) for part in parts for small in _as_patches(part, frame, SLIVER * area))
+    tick(len(crossing), last=True)
+    if not out:
+        return pieces, face, is_triangle
+    triangle = np.array([len(p) == 3 for _, p in out])
+    padded = np.array([np.concatenate([p, p[-1:]]) if len(p) == 3 else p for _, p in out])
+    return (np.concatenate([pieces[kept], padded]),
+            np.concatenate([face[kept], np.array([f for f, _ in out], np.int64)]),
+            np.concatenate([is_triangle[kept], triangle]))
+
+
+def _crossings(checked: CheckedScene, depth: float) -> dict[int, list[tuple]]:
+    """For each face that others pass through by at most ``depth`` on one side and by more
+    on the other: (normal, offset, bounds low, high) of the plane of each face crossing it
+    (the corners of both on both sides of the other's plane, by more than rounding), found
+    by sweeping the faces' bounds along x."""
+    scene, normals = checked.scene, checked.normals
+    usable = np.flatnonzero(checked.usable)
+    if len(usable) < 2:
+        return {}
+    starts, vertices = scene.face_starts, scene.vertices
+    positions = vertices[scene.corner_vertices]
+    lows = np.minimum.reduceat(positions, starts[usable], axis=0)
+    highs = np.maximum.reduceat(positions, starts[usable], axis=0)
+    offsets = np.einsum("fd,fd->f", normals[usable], positions[starts[usable]])
+    tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
+    order = np.argsort(lows[:, 0], kind="stable")
+    sorted_low = lows[order, 0]
+    facing = normals[usable]
+
+    def heights(f, k):
+        """Signed heights of face usable[f]'s corners over the plane of usable[k]."""
+        corners = positions[starts[usable[f]]:starts[usable[f] + 1]]
+        return corners @ normals[usable[k]] - offsets[k]
+
+    found: dict[int, list[tuple]] = {}
+    for i, a in enumerate(order):
+        # Faces starting along x after this one and before its end: each pair once.
+        near = order[i + 1:np.searchsorted(sorted_low, highs[a, 0] + tiny, "right")]
+        near = near[np.all((lows[near] <= highs[a] + tiny) & (highs[near] >= lows[a] - tiny), axis=1)]
+        near = near[np.abs(facing[near] @ facing[a]) < PARALLEL]
+        for b in near:
+            ab, ba = heights(a, b), heights(b, a)
+            if not (ab.min() < -tiny and ab.max() > tiny and ba.min() < -tiny and ba.max() > tiny):
+                continue
+            for cut, by, h in ((a, b, ab), (b, a, ba)):
+                # A shallow part on one side (sunk, or poking out) of a face that goes on
+                # past a quarter patch (smaller faces are within one patch anyway).
+                if min(-h.min(), h.max()) <= depth and max(-h.min(), h.max()) >= depth:
+                    found.setdefault(usable[cut], []).append((facing[by], offsets[by], lows[by], highs[by]))
+    return found
 
 
 def _ticks(progress, total: int):
