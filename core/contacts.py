@@ -30,10 +30,11 @@ GAP_SHARE = 0.01
 EMITTER_GAP_SHARE = 0.5
 # A face that passes through another by at most this share of the patch size on one side
 # (a box sunk into the floor, a wall poking through the ceiling), and by more on the other,
-# is cut along it: the inset and the buried nodes' second gather (up to half way to their
-# patch's centre) took its corners across. Deeper crossings (a post through the floor) and
-# faces smaller than that (bevels of modelled furniture, many crossing) keep their patches.
-SUNK_SHARE = 0.25
+# is cut along it: the 2 % inset towards its patch's centre took those corners across.
+# Deeper crossings (a post through the floor; a sofa's boxes, into each other by a few cm)
+# and smaller faces (bevels of modelled furniture, many crossing) keep their patches: at a
+# quarter patch the living room's sofa came out +3.3 % against Cycles (+2.1 % before).
+SUNK_SHARE = 0.05
 PARALLEL = 0.999
 # Pieces of less than this share of their patch's area are not kept apart (slivers of
 # rounding where an outline runs along a patch edge).
