@@ -306,7 +306,9 @@ def arrivals(lights: DirectLights, points: np.ndarray, normals: np.ndarray) -> t
             offset = lamps.position[index] - points
             distance = np.maximum(np.linalg.norm(offset, axis=1), 1e-300)
             direction = offset / distance[:, None]
-            value = np.maximum(np.einsum("kd,kd->k", normals, direction), 0.0) / distance ** 2
+            # Intensity P / 4π (W/sr): in the area lights' unit, so that the split between
+            # the two is the split of the light (it was 4π heavier).
+            value = np.maximum(np.einsum("kd,kd->k", normals, direction), 0.0) / (4 * np.pi * distance ** 2)
         weights.append(value * lamps.power[index].max())
         towards.append(direction)
     for emitters in (lights.area, lights.faces):
