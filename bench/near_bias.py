@@ -85,7 +85,7 @@ def cornell(gap_mm: float) -> bpy.types.Scene:
 
 
 def room(material, glossy: bool, lamp: str, near_wall: float | None = None, lamp_z: float = 1.8,
-         grey_world: bool = False) -> bpy.types.Scene:
+         grey_world: bool = False, lights: str = "both") -> bpy.types.Scene:
     scene = ms.new_scene()
     W, D, H = 2.0, 1.5, 2.5
     corner = [(-W, -D, 0), (W, -D, 0), (W, D, 0), (-W, D, 0), (-W, -D, H), (W, -D, H), (W, D, H), (-W, D, H)]
@@ -96,19 +96,21 @@ def room(material, glossy: bool, lamp: str, near_wall: float | None = None, lamp
         ms.mesh_object(scene, name, ms.polygon_mesh(name, [np.array([corner[i] for i in face], float)],
                                                     material(name, colours.get(name, (0.7, 0.7, 0.7)))))
     blue = material("Blue", (0.2, 0.4, 0.7))
-    if glossy:
+    if glossy and lights != "point":
         # near_wall: Add > Light > Area's 1 m square, its edge that far from the back wall,
         # so the wall takes its light at grazing angles.
         at, size = ((0.3, D - 0.5 - near_wall), 1.0) if near_wall is not None else ((0.3, 0.2), 0.6)
         ms.light_object(scene, "Area", "AREA", 150.0, ms.look_at((*at, H - 0.02), (*at, 0.0), up=(0.0, 1.0, 0.0)),
                         shape="SQUARE", size=size)
+    if glossy:
         boxes = [((0.6, 0.5, 0.45), (0.8, 0.2, 0.225)), ((0.3, 0.3, 0.3), (-0.55, -0.3, 0.15))]
     else:
         boxes = [((0.6, 0.5, 0.45), (0.8, 0.2, 0.225 - 0.001)), ((0.3, 0.3, 0.3), (-0.55, -0.3, 0.15 - 0.001))]
     ms.mesh_object(scene, "Boxes", ms.boxes_mesh("Boxes", boxes, blue))
     sharp = dict(shadow_soft_size=0.0, use_soft_falloff=False) if lamp == "sharp" else \
         dict(shadow_soft_size=0.1, use_soft_falloff=True)
-    ms.light_object(scene, "Point", "POINT", 200.0, ms.look_at((-1.0, 0.6, lamp_z), (0.0, 0.0, 0.0)), **sharp)
+    if lights != "area":
+        ms.light_object(scene, "Point", "POINT", 200.0, ms.look_at((-1.0, 0.6, lamp_z), (0.0, 0.0, 0.0)), **sharp)
     ms.set_world(scene, (0.05, 0.05, 0.05) if grey_world else (0.0, 0.0, 0.0), 1.0 if grey_world else 0.0)
     return ms.standard_view(scene, (0.0, -1.45, 1.2), (0.0, 1.0, 1.0), lens_mm=14.0)
 
@@ -184,9 +186,9 @@ def build(args) -> tuple[bpy.types.Scene, str, bool]:
         return (room(lambert, glossy=False, lamp=args.lamp, lamp_z=args.lamp_z, grey_world=args.grey_world),
                 f"closed_room_{args.lamp}{height}", False)
     material = lambert if args.lambert else default
-    suffix = ("" if args.near_wall is None else "_near_wall" if args.near_wall == 0.2 else f"_wall{args.near_wall:g}") \
+    suffix = ("" if args.lights == "both" else f"_{args.lights}_only") + ("" if args.near_wall is None else "_near_wall" if args.near_wall == 0.2 else f"_wall{args.near_wall:g}") \
         + ("_lambert" if args.lambert else "")
-    return (room(material, glossy=True, lamp=args.lamp, near_wall=args.near_wall),
+    return (room(material, glossy=True, lamp=args.lamp, near_wall=args.near_wall, lights=args.lights),
             f"principled_room_{args.lamp}{suffix}", True)
 
 
@@ -243,6 +245,8 @@ def main(argv=None) -> int:
     parser.add_argument("--lamp-z", type=float, default=1.8, help="the point lamp's height (the ceiling: 2.5 m)")
     parser.add_argument("--near-wall", type=float, nargs="?", const=0.2, metavar="METRES",
                         help="principled: the area light's edge this far from the back wall (default 0.2)")
+    parser.add_argument("--lights", choices=("both", "area", "point"), default="both",
+                        help="principled: which of the two lights to keep")
     parser.add_argument("--lambert", action="store_true", help="principled: roughness 1, Specular IOR Level 0")
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--samples", type=int, default=512)
