@@ -45,11 +45,12 @@ def cornell_with_emission_lamp(tmp_path, gap) -> Path:
 
 
 # Measured with bpy 5.0.1 at medium (4 cm patches), 128×128, Cycles 1024 spp, over the
-# pixels of lit surfaces away from the lamp: at 0.1 / 0.8 / 3 / 10 mm the image mean was
-# −0.8 / +9.6 / … / +1.3 % before patches were cut along the outline of an emitter within
-# half a patch (core/contacts.py, EMITTER_GAP_SHARE; before, only within 1 % of a patch,
-# 0.4 mm here) and −0.8 / −1.2 / −0.3 / −0.4 % after. The ceiling patch across the lamp's
-# outline had sent the light of the lamp's back into the room.
+# pixels of lit surfaces away from the lamp (bench/near_bias.py cornell): at 0.1 / 0.8 / 3 /
+# 10 mm the image mean was −0.8 / +9.6 / +5.5 / +1.3 % while patches were cut along an
+# outline only within 1 % of a patch (0.4 mm here), and −0.8 / −1.2 / −0.3 / −0.4 % cut
+# within half a patch where either face emits (core/contacts.py, EMITTER_GAP_SHARE). The
+# ceiling patch across the lamp's outline had sent the light of the lamp's back into the
+# room. Here at 64×64, 512 spp: 0.8 mm +8.0 % before, −1.1 % after; 5 mm +2.9 %, +0.1 %.
 
 @pytest.mark.parametrize("gap", [0.0008, 0.005])
 def test_an_emission_lamp_just_under_the_ceiling_lights_the_room_as_in_cycles(tmp_path, gap):
