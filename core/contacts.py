@@ -129,7 +129,7 @@ def _split_at_crossings(pieces, face, is_triangle, checked: CheckedScene, depth:
     in one patch with the open part, the 2 % inset took those corners above the floor (a
     Cycles vertex bake of two boxes sunk 1 mm: +6.6 % on the boxes), and holding them
     there darkened the open part, which the render interpolates (−2.4 %)."""
-    crossing = _crossings(checked, depth)
+    crossing = _crossings(checked, depth, progress)
     if not crossing:
         return pieces, face, is_triangle
     scene, normals = checked.scene, checked.normals
@@ -177,45 +177,55 @@ def _split_at_crossings(pieces, face, is_triangle, checked: CheckedScene, depth:
             np.concatenate([is_triangle[kept], triangle]))
 
 
-def _crossings(checked: CheckedScene, depth: float) -> dict[int, list[tuple]]:
+def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, list[tuple]]:
     """For each face that others pass through by at most ``depth`` on one side and by more
     on the other: (normal, offset, bounds low, high) of the plane of each face crossing it
     (the corners of both on both sides of the other's plane, by more than rounding), found
-    by sweeping the faces' bounds along x."""
+    by sweeping the faces' bounds along x; ``progress`` hears how many faces were searched."""
     scene, normals = checked.scene, checked.normals
     usable = np.flatnonzero(checked.usable)
     if len(usable) < 2:
         return {}
     starts, vertices = scene.face_starts, scene.vertices
     positions = vertices[scene.corner_vertices]
-    lows = np.minimum.reduceat(positions, starts[usable], axis=0)
-    highs = np.maximum.reduceat(positions, starts[usable], axis=0)
-    offsets = np.einsum("fd,fd->f", normals[usable], positions[starts[usable]])
+    first, count = starts[usable], np.diff(starts)[usable]
+    lows = np.minimum.reduceat(positions, first, axis=0)
+    highs = np.maximum.reduceat(positions, first, axis=0)
+    facing = normals[usable]
+    offsets = np.einsum("fd,fd->f", facing, positions[first])
     tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
     order = np.argsort(lows[:, 0], kind="stable")
     sorted_low = lows[order, 0]
-    facing = normals[usable]
-
-    def heights(f, k):
-        """Signed heights of face usable[f]'s corners over the plane of usable[k]."""
-        corners = positions[starts[usable[f]]:starts[usable[f] + 1]]
-        return corners @ normals[usable[k]] - offsets[k]
-
     found: dict[int, list[tuple]] = {}
+    tick = _ticks(progress, len(order))
     for i, a in enumerate(order):
+        tick(i)
         # Faces starting along x after this one and before its end: each pair once.
         near = order[i + 1:np.searchsorted(sorted_low, highs[a, 0] + tiny, "right")]
         near = near[np.all((lows[near] <= highs[a] + tiny) & (highs[near] >= lows[a] - tiny), axis=1)]
         near = near[np.abs(facing[near] @ facing[a]) < PARALLEL]
-        for b in near:
-            ab, ba = heights(a, b), heights(b, a)
-            if not (ab.min() < -tiny and ab.max() > tiny and ba.min() < -tiny and ba.max() > tiny):
-                continue
-            for cut, by, h in ((a, b, ab), (b, a, ba)):
-                # A shallow part on one side (sunk, or poking out) of a face that goes on
-                # past a quarter patch (smaller faces are within one patch anyway).
-                if min(-h.min(), h.max()) <= depth and max(-h.min(), h.max()) >= depth:
-                    found.setdefault(usable[cut], []).append((facing[by], offsets[by], lows[by], highs[by]))
+        if len(near) == 0:
+            continue
+        # Heights of a's corners over each near face's plane, (k, m), and of each near
+        # face's corners over a's plane, reduced per face.
+        own = positions[first[a]:first[a] + count[a]]
+        ab = own @ facing[near].T - offsets[near]
+        corners = np.repeat(first[near] - np.concatenate([[0], np.cumsum(count[near])[:-1]]), count[near]) \
+            + np.arange(count[near].sum())
+        ba = positions[corners] @ facing[a] - offsets[a]
+        segments = np.concatenate([[0], np.cumsum(count[near])[:-1]])
+        ab_low, ab_high = ab.min(axis=0), ab.max(axis=0)
+        ba_low, ba_high = np.minimum.reduceat(ba, segments), np.maximum.reduceat(ba, segments)
+        crossing = (ab_low < -tiny) & (ab_high > tiny) & (ba_low < -tiny) & (ba_high > tiny)
+        # A shallow part on one side (sunk, or poking out) of a face that goes on past
+        # ``depth`` on the other (smaller faces are within one patch anyway).
+        shallow_a = (np.minimum(-ab_low, ab_high) <= depth) & (np.maximum(-ab_low, ab_high) >= depth)
+        shallow_b = (np.minimum(-ba_low, ba_high) <= depth) & (np.maximum(-ba_low, ba_high) >= depth)
+        for b in near[crossing & shallow_a]:
+            found.setdefault(usable[a], []).append((facing[b], offsets[b], lows[b], highs[b]))
+        for b in near[crossing & shallow_b]:
+            found.setdefault(usable[b], []).append((facing[a], offsets[a], lows[a], highs[a]))
+    tick(len(order), last=True)
     return found
 
 
