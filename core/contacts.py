@@ -209,6 +209,7 @@ def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, 
         # Heights of a's corners over each near face's plane, (k, m), and of each near
         # face's corners over a's plane, reduced per face.
         own = positions[first[a]:first[a] + count[a]]
+        own_vertices = scene.corner_vertices[first[a]:first[a] + count[a]]
         ab = own @ facing[near].T - offsets[near]
         corners = np.repeat(first[near] - np.concatenate([[0], np.cumsum(count[near])[:-1]]), count[near]) \
             + np.arange(count[near].sum())
@@ -217,6 +218,9 @@ def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, 
         ab_low, ab_high = ab.min(axis=0), ab.max(axis=0)
         ba_low, ba_high = np.minimum.reduceat(ba, segments), np.maximum.reduceat(ba, segments)
         crossing = (ab_low < -tiny) & (ab_high > tiny) & (ba_low < -tiny) & (ba_high > tiny)
+        # Neighbours in a mesh meet, they do not pass through each other: a smooth surface's
+        # warped quads lie off each other's planes on both sides by their warp.
+        crossing &= np.add.reduceat(np.isin(scene.corner_vertices[corners], own_vertices), segments) == 0
         # A shallow part on one side (sunk, or poking out) of a face that goes on past
         # ``depth`` on the other (smaller faces are within one patch anyway).
         shallow_a = (np.minimum(-ab_low, ab_high) <= depth) & (np.maximum(-ab_low, ab_high) >= depth)
