@@ -23,6 +23,19 @@ from .scene import CheckedScene
 # Faces count as resting on (or hanging just off) each other when their planes are
 # within this share of the patch size and their normals within ~2.5°.
 GAP_SHARE = 0.01
+# Within this share when either face emits. A two-sided emitter lights the face behind it
+# at full strength (E = π·L through any gap), so a patch across its outline sends that
+# light into the room at gaps far wider than GAP_SHARE: the Cornell box with an Emission
+# lamp 0.8 mm under its ceiling (a medium patch is 4 cm) came out +9.6 % against Cycles,
+# and the room just outside the outline sees only what leaks out at the rim.
+EMITTER_GAP_SHARE = 0.5
+# A face that passes through another by at most this share of the patch size on one side
+# (a box sunk into the floor, a wall poking through the ceiling), and by more on the other,
+# is cut along it: the 2 % inset towards its patch's centre took those corners across.
+# Deeper crossings (a post through the floor; a sofa's boxes, into each other by a few cm)
+# and smaller faces (bevels of modelled furniture, many crossing) keep their patches: at a
+# quarter patch the living room's sofa came out +3.3 % against Cycles (+2.1 % before).
+SUNK_SHARE = 0.05
 PARALLEL = 0.999
 # Pieces of less than this share of their patch's area are not kept apart (slivers of
 # rounding where an outline runs along a patch edge).
@@ -55,7 +68,9 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
     each cut one replaced by its parts (quads and triangles);
     covered : (k',) bool, the pieces under an outline
     """
-    covers = _covers(checked, GAP_SHARE * patch_size, progress)
+    pieces, face, is_triangle = _split_at_crossings(pieces, face, is_triangle, checked, SUNK_SHARE * patch_size,
+                                                    progress)
+    covers = _covers(checked, GAP_SHARE * patch_size, EMITTER_GAP_SHARE * patch_size, progress)
     covered = np.zeros(len(face), bool)
     if not covers:
         return pieces, face, is_triangle, covered
@@ -108,6 +123,117 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
             np.concatenate([covered[kept], np.array(out_covered, bool)]))
 
 
+def _split_at_crossings(pieces, face, is_triangle, checked: CheckedScene, depth: float, progress=None):
+    """Pieces cut along the planes of the faces that pass through them: a box sunk into the
+    floor has its sides cut where the floor meets them. The buried part is then pieces of
+    its own, whose corners gather under the floor and take no light, as Cycles bakes them;
+    in one patch with the open part, the 2 % inset took those corners above the floor (a
+    Cycles vertex bake of two boxes sunk 1 mm: +6.6 % on the boxes), and holding them
+    there darkened the open part, which the render interpolates (−2.4 %)."""
+    crossing = _crossings(checked, depth, progress)
+    if not crossing:
+        return pieces, face, is_triangle
+    scene, normals = checked.scene, checked.normals
+    kept = np.ones(len(face), bool)
+    out = []
+    tick = _ticks(progress, len(crossing))
+    for done, (receiver, planes) in enumerate(crossing.items()):
+        tick(done)
+        frame = _plane_frame(normals[receiver])
+        offset = float(normals[receiver] @ scene.vertices[scene.corner_vertices[scene.face_starts[receiver]]])
+        indices = np.flatnonzero(face == receiver)
+        box_low = np.array([plane[2] for plane in planes])
+        box_high = np.array([plane[3] for plane in planes])
+        corners = pieces[indices, :, :3]
+        meets = np.all((corners.min(axis=1)[:, None] <= box_high[None])
+                       & (corners.max(axis=1)[:, None] >= box_low[None]), axis=2)      # (pieces, planes)
+        for row in np.flatnonzero(meets.any(axis=1)):
+            index = indices[row]
+            polygon = pieces[index, :3 if is_triangle[index] else 4]
+            parts = [polygon]
+            for normal, distance, _, _ in (planes[k] for k in np.flatnonzero(meets[row])):
+                direction = frame @ normal
+                limit = distance - offset * float(normal @ normals[receiver])
+                area = _area(polygon[:, :3] @ frame.T)
+                split = []
+                for part in parts:
+                    sides = [_clip(part, frame, sign * direction, sign * limit) for sign in (1.0, -1.0)]
+                    if all(len(side) >= 3 and _area(side[:, :3] @ frame.T) > SLIVER * area for side in sides):
+                        split.extend(sides)
+                    else:
+                        split.append(part)
+                parts = split
+            if len(parts) == 1:
+                continue
+            kept[index] = False
+            area = _area(polygon[:, :3] @ frame.T)
+            out.extend((receiver, small) for part in parts for small in _as_patches(part, frame, SLIVER * area))
+    tick(len(crossing), last=True)
+    if not out:
+        return pieces, face, is_triangle
+    triangle = np.array([len(p) == 3 for _, p in out])
+    padded = np.array([np.concatenate([p, p[-1:]]) if len(p) == 3 else p for _, p in out])
+    return (np.concatenate([pieces[kept], padded]),
+            np.concatenate([face[kept], np.array([f for f, _ in out], np.int64)]),
+            np.concatenate([is_triangle[kept], triangle]))
+
+
+def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, list[tuple]]:
+    """For each face that others pass through by at most ``depth`` on one side and by more
+    on the other: (normal, offset, bounds low, high) of the plane of each face crossing it
+    (the corners of both on both sides of the other's plane, by more than rounding), found
+    by sweeping the faces' bounds along x; ``progress`` hears how many faces were searched."""
+    scene, normals = checked.scene, checked.normals
+    usable = np.flatnonzero(checked.usable)
+    if len(usable) < 2:
+        return {}
+    starts, vertices = scene.face_starts, scene.vertices
+    positions = vertices[scene.corner_vertices]
+    first, count = starts[usable], np.diff(starts)[usable]
+    lows = np.minimum.reduceat(positions, first, axis=0)
+    highs = np.maximum.reduceat(positions, first, axis=0)
+    facing = normals[usable]
+    offsets = np.einsum("fd,fd->f", facing, positions[first])
+    tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
+    order = np.argsort(lows[:, 0], kind="stable")
+    sorted_low = lows[order, 0]
+    found: dict[int, list[tuple]] = {}
+    tick = _ticks(progress, len(order))
+    for i, a in enumerate(order):
+        tick(i)
+        # Faces starting along x after this one and before its end: each pair once.
+        near = order[i + 1:np.searchsorted(sorted_low, highs[a, 0] + tiny, "right")]
+        near = near[np.all((lows[near] <= highs[a] + tiny) & (highs[near] >= lows[a] - tiny), axis=1)]
+        near = near[np.abs(facing[near] @ facing[a]) < PARALLEL]
+        if len(near) == 0:
+            continue
+        # Heights of a's corners over each near face's plane, (k, m), and of each near
+        # face's corners over a's plane, reduced per face.
+        own = positions[first[a]:first[a] + count[a]]
+        own_vertices = scene.corner_vertices[first[a]:first[a] + count[a]]
+        ab = own @ facing[near].T - offsets[near]
+        corners = np.repeat(first[near] - np.concatenate([[0], np.cumsum(count[near])[:-1]]), count[near]) \
+            + np.arange(count[near].sum())
+        ba = positions[corners] @ facing[a] - offsets[a]
+        segments = np.concatenate([[0], np.cumsum(count[near])[:-1]])
+        ab_low, ab_high = ab.min(axis=0), ab.max(axis=0)
+        ba_low, ba_high = np.minimum.reduceat(ba, segments), np.maximum.reduceat(ba, segments)
+        crossing = (ab_low < -tiny) & (ab_high > tiny) & (ba_low < -tiny) & (ba_high > tiny)
+        # Neighbours in a mesh meet, they do not pass through each other: a smooth surface's
+        # warped quads lie off each other's planes on both sides by their warp.
+        crossing &= np.add.reduceat(np.isin(scene.corner_vertices[corners], own_vertices), segments) == 0
+        # A shallow part on one side (sunk, or poking out) of a face that goes on past
+        # ``depth`` on the other (smaller faces are within one patch anyway).
+        shallow_a = (np.minimum(-ab_low, ab_high) <= depth) & (np.maximum(-ab_low, ab_high) >= depth)
+        shallow_b = (np.minimum(-ba_low, ba_high) <= depth) & (np.maximum(-ba_low, ba_high) >= depth)
+        for b in near[crossing & shallow_a]:
+            found.setdefault(usable[a], []).append((facing[b], offsets[b], lows[b], highs[b]))
+        for b in near[crossing & shallow_b]:
+            found.setdefault(usable[b], []).append((facing[a], offsets[a], lows[a], highs[a]))
+    tick(len(order), last=True)
+    return found
+
+
 def _ticks(progress, total: int):
     """tick(done) calling progress("patches", done, total) at most every REPORT_SECONDS,
     and always for the last one (last=True)."""
@@ -124,10 +250,11 @@ def _ticks(progress, total: int):
     return tick
 
 
-def _covers(checked: CheckedScene, gap: float, progress=None) -> dict[int, list[np.ndarray]]:
+def _covers(checked: CheckedScene, gap: float, emitter_gap: float, progress=None) -> dict[int, list[np.ndarray]]:
     """For each face that something rests on or hangs off: the outlines, (m, 3) each, of
-    the faces within ``gap`` in front of it (or behind a two-sided one), nearly parallel;
-    ``progress`` hears how many faces were searched."""
+    the faces within ``gap`` in front of it (or behind a two-sided one), nearly parallel,
+    or within ``emitter_gap`` where either of the two emits; ``progress`` hears how many
+    faces were searched."""
     scene, normals = checked.scene, checked.normals
     usable = np.flatnonzero(checked.usable)
     starts, corners, vertices = scene.face_starts, scene.corner_vertices, scene.vertices
@@ -142,6 +269,8 @@ def _covers(checked: CheckedScene, gap: float, progress=None) -> dict[int, list[
     offset = np.einsum("fd,fd->f", canonical, positions[starts[usable]])
     keys = np.concatenate([np.round(canonical / 0.02).astype(np.int64), sign[:, None].astype(np.int64)], axis=1)
     tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
+    reach = np.where(scene.emission[usable].max(axis=1) > 0, max(gap, emitter_gap), gap)
+    widest = float(reach.max())
     _, group = np.unique(keys, axis=0, return_inverse=True)
     group = group.reshape(-1)
     by_key = {}
@@ -158,15 +287,19 @@ def _covers(checked: CheckedScene, gap: float, progress=None) -> dict[int, list[
             searched += 1
             # The same way round: strictly off the plane (a coplanar face is a neighbour);
             # the other way round: touching counts (a box's bottom on the floor).
-            ranges = [(order, sorted_offset, here + tiny, here + gap + tiny),
-                      (order, sorted_offset, here - gap - tiny, here - tiny)]
+            ranges = [(order, sorted_offset, here + tiny, here + widest + tiny),
+                      (order, sorted_offset, here - widest - tiny, here - tiny)]
             if opposite is not None:
-                ranges.append((*opposite, here - gap - tiny, here + gap + tiny))
+                ranges.append((*opposite, here - widest - tiny, here + widest + tiny))
             for members, offsets, lo, hi in ranges:
-                near = members[np.searchsorted(offsets, lo, "left"):np.searchsorted(offsets, hi, "right")]
-                near = near[np.all((lows[near] <= highs[i] + gap) & (highs[near] >= lows[i] - gap), axis=1)]
-                for j in near:
-                    _consider(found, usable[i], usable[j], scene, normals, gap, tiny)
+                lo, hi = np.searchsorted(offsets, lo, "left"), np.searchsorted(offsets, hi, "right")
+                near, apart = members[lo:hi], np.abs(offsets[lo:hi] - here)
+                pair = np.maximum(reach[near], reach[i])
+                near, pair = near[apart <= pair + tiny], pair[apart <= pair + tiny]
+                meets = np.all((lows[near] <= highs[i] + pair[:, None]) & (highs[near] >= lows[i] - pair[:, None]),
+                               axis=1)
+                for j, within in zip(near[meets], pair[meets]):
+                    _consider(found, usable[i], usable[j], scene, normals, float(within), tiny)
     return found
 
 
