@@ -197,6 +197,8 @@ def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, 
     tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
     order = np.argsort(lows[:, 0], kind="stable")
     sorted_low = lows[order, 0]
+    # Vertices at one place are one (meshes that are not welded, faces of separate polygons).
+    welded = np.unique(np.round(vertices / tiny).astype(np.int64), axis=0, return_inverse=True)[1].reshape(-1)
     found: dict[int, list[tuple]] = {}
     tick = _ticks(progress, len(order))
     for i, a in enumerate(order):
@@ -219,9 +221,10 @@ def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, 
         ab_low, ab_high = ab.min(axis=0), ab.max(axis=0)
         ba_low, ba_high = np.minimum.reduceat(ba, segments), np.maximum.reduceat(ba, segments)
         crossing = (ab_low < -tiny) & (ab_high > tiny) & (ba_low < -tiny) & (ba_high > tiny)
-        # Neighbours in a mesh meet, they do not pass through each other: a smooth surface's
-        # warped quads lie off each other's planes on both sides by their warp.
-        crossing &= np.add.reduceat(np.isin(scene.corner_vertices[corners], own_vertices), segments) == 0
+        # Neighbours in a mesh meet (a corner in one place), they do not pass through each
+        # other: a smooth surface's warped quads lie off each other's planes by their warp.
+        crossing &= np.add.reduceat(np.isin(welded[scene.corner_vertices[corners]], welded[own_vertices]),
+                                    segments) == 0
         # A shallow part on one side (sunk, or poking out) of a face that goes on past
         # ``depth`` on the other (smaller faces are within one patch anyway).
         shallow_a = (np.minimum(-ab_low, ab_high) <= depth) & (np.maximum(-ab_low, ab_high) >= depth)
