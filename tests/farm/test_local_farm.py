@@ -84,8 +84,9 @@ def test_a_sparse_bake_gives_the_same_bits_on_any_worker_count_and_after_a_kill(
 
 def test_jacobi_on_the_bake_s_own_farm_sweeps_here_with_no_round_trip_a_sweep(sparse_in_process):
     """F's rows made on the bake's local farm come here once for the Jacobi sweeps: the
-    scheduler's task stream shows no product job per sweep, only the two after the solve
-    (irradiance and the final gather), and the bits are those of the bake in one process."""
+    scheduler's task stream shows no product job per sweep, only the three after the solve
+    (irradiance, the bright patches' choice and the final gather), and the bits are those of
+    the bake in one process."""
     from distributed import get_task_stream
 
     from goral.farm.session import OnDemandFarm
@@ -100,7 +101,7 @@ def test_jacobi_on_the_bake_s_own_farm_sweeps_here_with_no_round_trip_a_sweep(sp
     assert result.solution.method == "jacobi" and sweeps >= 4, result.solution
     assert any("compute_sparse" in str(task["key"]) or "compute_block" in str(task["key"])
                for task in stream.data)                               # F was made on the farm...
-    assert len(products) == 2, [task["key"] for task in products]    # ...and swept here
+    assert len(products) == 3, [task["key"] for task in products]    # ...and swept here
     assert np.array_equal(result.solution.radiosity, expected.solution.radiosity)
     assert np.array_equal(result.corner_radiance, expected.corner_radiance)
 
