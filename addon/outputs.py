@@ -75,7 +75,19 @@ def temporary(final: Path, suffix: str | None = None) -> Path:
     handle, name = tempfile.mkstemp(prefix=_prefix(), suffix=_suffix(final) if suffix is None else suffix,
                                     dir=final.parent.resolve())
     os.close(handle)
+    # mkstemp makes it private (0600); an output written into it, as the report is, keeps
+    # the mode a plain new file gets, as the renders and the .blend (written anew) do.
+    os.chmod(name, 0o666 & ~_umask())
     return Path(name)
+
+
+def _umask() -> int:
+    """This process's umask, read without changing it (os.umask sets it, racing other threads)."""
+    try:
+        with open("/proc/self/status") as status:
+            return next(int(line.split()[1], 8) for line in status if line.startswith("Umask:"))
+    except (OSError, StopIteration, ValueError, IndexError):
+        return 0o022
 
 
 def pid_alive(pid: int) -> bool:

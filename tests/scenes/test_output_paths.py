@@ -261,6 +261,18 @@ def test_temporary_names_are_short_and_keep_the_suffix(tmp_path):
     assert outputs.temporary(tmp_path / "inner-link" / ".." / "v.png").parent == tmp_path / "renders"
 
 
+def test_every_output_gets_the_mode_a_new_file_gets_not_the_temporary_s_private_one(tmp_path):
+    scene = tmp_path / "s.blend"
+    shutil.copy(blends.SAMPLES / "furnace_box.blend", scene)
+    done = blends.bake(scene, "-o", tmp_path / "o.blend", "--report", tmp_path / "r.json", "--render",
+                       tmp_path / "v.png", "--resolution", "16x16", *FAST)
+    assert done.returncode == 0, done.stderr
+    plain = tmp_path / "plain"
+    plain.write_text("")                                    # what this umask gives a new file
+    modes = {name: (tmp_path / name).stat().st_mode & 0o777 for name in ("o.blend", "r.json", "v.png")}
+    assert set(modes.values()) == {plain.stat().st_mode & 0o777}, modes
+
+
 LEAVE = """
 import os, signal, sys
 from pathlib import Path
