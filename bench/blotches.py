@@ -28,7 +28,6 @@ overall level. Writes results.json and prints a Markdown table.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import shlex
 import sys
@@ -44,16 +43,7 @@ import cycles_compare as cc  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def load_lamp_boxes():
-    """tests/scenes/lamp_boxes.py, imported by path (tests/ is not a package): the scenes."""
-    path = ROOT / "tests" / "scenes" / "lamp_boxes.py"
-    spec = importlib.util.spec_from_file_location("lamp_boxes", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-lamp_box = load_lamp_boxes().lamp_box
+lamp_box = cc.load_scene_helper("lamp_boxes").lamp_box   # the scenes, tests/scenes/lamp_boxes.py
 
 
 def object_errors(image, reference) -> dict[str, float]:

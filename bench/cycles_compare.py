@@ -74,16 +74,16 @@ FULL = {"resolution": (320, 240), "samples": [16, 64, 256, 1024], "reference_sam
 QUICK = {"resolution": (64, 48), "samples": [16, 64], "reference_samples": 256, "qualities": ["draft"]}
 
 
-def load_cycles_reference():
-    """tests/scenes/cycles_reference.py, imported by path (tests/ is not a package)."""
-    path = ROOT / "tests" / "scenes" / "cycles_reference.py"
-    spec = importlib.util.spec_from_file_location("cycles_reference", path)
+def load_scene_helper(name: str):
+    """tests/scenes/NAME.py, imported by path (tests/ is not a package)."""
+    path = ROOT / "tests" / "scenes" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-cr = load_cycles_reference()
+cr = load_scene_helper("cycles_reference")
 
 
 # ---------------------------------------------------------------------------
