@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import clipping
+from . import clipping, face_pairs
 from .polygons import convex_faces, triangulate
 from .scene import CheckedScene
 
@@ -181,8 +181,8 @@ def _split_at_crossings(pieces, face, is_triangle, checked: CheckedScene, depth:
 def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, list[tuple]]:
     """For each face that others pass through by at most ``depth`` on one side and by more
     on the other: (normal, offset, bounds low, high) of the plane of each face crossing it
-    (the corners of both on both sides of the other's plane, by more than rounding), found
-    by sweeping the faces' bounds along x; ``progress`` hears how many faces were searched."""
+    (the corners of both on both sides of the other's plane, by more than rounding);
+    ``progress`` hears how many faces were searched."""
     scene, normals = checked.scene, checked.normals
     usable = np.flatnonzero(checked.usable)
     if len(usable) < 2:
@@ -195,46 +195,53 @@ def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, 
     facing = normals[usable]
     offsets = np.einsum("fd,fd->f", facing, positions[first])
     tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
-    order = np.argsort(lows[:, 0], kind="stable")
-    sorted_low = lows[order, 0]
+    a, b = face_pairs.near_pairs(lows, highs, tiny, progress=_searched(progress))
+    apart = np.abs(np.einsum("pd,pd->p", facing[a], facing[b])) < PARALLEL
+    a, b = a[apart], b[apart]
+    # Heights of each face's corners over the other's plane, reduced per pair.
+    ab_low, ab_high, a_corners = _heights(positions, first[a], count[a], facing[b], offsets[b])
+    ba_low, ba_high, b_corners = _heights(positions, first[b], count[b], facing[a], offsets[a])
+    crossing = (ab_low < -tiny) & (ab_high > tiny) & (ba_low < -tiny) & (ba_high > tiny)
+    # Neighbours in a mesh meet (a corner in one place), they do not pass through each
+    # other: a smooth surface's warped quads lie off each other's planes by their warp.
     # Vertices at one place are one (meshes that are not welded, faces of separate polygons).
     welded = np.unique(np.round(vertices / tiny).astype(np.int64), axis=0, return_inverse=True)[1].reshape(-1)
+    crossing &= ~_share_a_vertex(welded[scene.corner_vertices], a_corners, b_corners, count[a], count[b])
+    # A shallow part on one side (sunk, or poking out) of a face that goes on past
+    # ``depth`` on the other (smaller faces are within one patch anyway).
+    shallow_a = (np.minimum(-ab_low, ab_high) <= depth) & (np.maximum(-ab_low, ab_high) >= depth)
+    shallow_b = (np.minimum(-ba_low, ba_high) <= depth) & (np.maximum(-ba_low, ba_high) >= depth)
+    receiver = np.concatenate([a[crossing & shallow_a], b[crossing & shallow_b]])
+    through = np.concatenate([b[crossing & shallow_a], a[crossing & shallow_b]])
     found: dict[int, list[tuple]] = {}
-    tick = _ticks(progress, len(order))
-    for i, a in enumerate(order):
-        tick(i)
-        # Faces starting along x after this one and before its end: each pair once.
-        near = order[i + 1:np.searchsorted(sorted_low, highs[a, 0] + tiny, "right")]
-        near = near[np.all((lows[near] <= highs[a] + tiny) & (highs[near] >= lows[a] - tiny), axis=1)]
-        near = near[np.abs(facing[near] @ facing[a]) < PARALLEL]
-        if len(near) == 0:
-            continue
-        # Heights of a's corners over each near face's plane, (k, m), and of each near
-        # face's corners over a's plane, reduced per face.
-        own = positions[first[a]:first[a] + count[a]]
-        own_vertices = scene.corner_vertices[first[a]:first[a] + count[a]]
-        ab = own @ facing[near].T - offsets[near]
-        corners = np.repeat(first[near] - np.concatenate([[0], np.cumsum(count[near])[:-1]]), count[near]) \
-            + np.arange(count[near].sum())
-        ba = positions[corners] @ facing[a] - offsets[a]
-        segments = np.concatenate([[0], np.cumsum(count[near])[:-1]])
-        ab_low, ab_high = ab.min(axis=0), ab.max(axis=0)
-        ba_low, ba_high = np.minimum.reduceat(ba, segments), np.maximum.reduceat(ba, segments)
-        crossing = (ab_low < -tiny) & (ab_high > tiny) & (ba_low < -tiny) & (ba_high > tiny)
-        # Neighbours in a mesh meet (a corner in one place), they do not pass through each
-        # other: a smooth surface's warped quads lie off each other's planes by their warp.
-        crossing &= np.add.reduceat(np.isin(welded[scene.corner_vertices[corners]], welded[own_vertices]),
-                                    segments) == 0
-        # A shallow part on one side (sunk, or poking out) of a face that goes on past
-        # ``depth`` on the other (smaller faces are within one patch anyway).
-        shallow_a = (np.minimum(-ab_low, ab_high) <= depth) & (np.maximum(-ab_low, ab_high) >= depth)
-        shallow_b = (np.minimum(-ba_low, ba_high) <= depth) & (np.maximum(-ba_low, ba_high) >= depth)
-        for b in near[crossing & shallow_a]:
-            found.setdefault(usable[a], []).append((facing[b], offsets[b], lows[b], highs[b]))
-        for b in near[crossing & shallow_b]:
-            found.setdefault(usable[b], []).append((facing[a], offsets[a], lows[a], highs[a]))
-    tick(len(order), last=True)
+    for r, t in sorted(zip(receiver.tolist(), through.tolist())):
+        found.setdefault(int(usable[r]), []).append((facing[t], offsets[t], lows[t], highs[t]))
     return found
+
+
+def _heights(positions, first, count, normal, offset):
+    """Per pair: the lowest and highest of a face's corners over a plane (normal·x = offset),
+    and the corner indices, laid end to end (pairs × their counts)."""
+    starts, place = face_pairs.segments_of(count)
+    owner = np.repeat(np.arange(len(first)), count)
+    corners = first[owner] + place
+    height = np.einsum("kd,kd->k", positions[corners], normal[owner]) - offset[owner]
+    if len(height) == 0:
+        return np.zeros(0), np.zeros(0), corners
+    return np.minimum.reduceat(height, starts), np.maximum.reduceat(height, starts), corners
+
+
+def _share_a_vertex(welded, a_corners, b_corners, a_count, b_count) -> np.ndarray:
+    """Per pair, whether the two faces have a (welded) vertex in common."""
+    pairs = len(a_count)
+    if pairs == 0:
+        return np.zeros(0, bool)
+    vertices = int(welded.max()) + 1
+    a_keys = np.unique(np.repeat(np.arange(pairs), a_count) * vertices + welded[a_corners])
+    b_keys = np.unique(np.repeat(np.arange(pairs), b_count) * vertices + welded[b_corners])
+    shared = np.zeros(pairs, bool)
+    shared[np.intersect1d(a_keys, b_keys, assume_unique=True) // vertices] = True
+    return shared
 
 
 def _ticks(progress, total: int):
@@ -260,77 +267,76 @@ def _covers(checked: CheckedScene, gap: float, emitter_gap: float, progress=None
     faces were searched."""
     scene, normals = checked.scene, checked.normals
     usable = np.flatnonzero(checked.usable)
-    starts, corners, vertices = scene.face_starts, scene.corner_vertices, scene.vertices
+    starts, vertices = scene.face_starts, scene.vertices
     if len(usable) < 2:
         return {}
-    positions = vertices[corners]
+    positions = vertices[scene.corner_vertices]
     lows = np.minimum.reduceat(positions, starts[usable], axis=0)
     highs = np.maximum.reduceat(positions, starts[usable], axis=0)
     # Nearly parallel planes share a key: the normal with its sign made canonical, rounded.
     sign = np.sign(normals[usable, np.abs(normals[usable]).argmax(axis=1)])
     canonical = normals[usable] * sign[:, None]
     offset = np.einsum("fd,fd->f", canonical, positions[starts[usable]])
-    keys = np.concatenate([np.round(canonical / 0.02).astype(np.int64), sign[:, None].astype(np.int64)], axis=1)
+    _, key = np.unique(np.round(canonical / 0.02).astype(np.int64), axis=0, return_inverse=True)
     tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
     reach = np.where(scene.emission[usable].max(axis=1) > 0, max(gap, emitter_gap), gap)
-    widest = float(reach.max())
-    _, group = np.unique(keys, axis=0, return_inverse=True)
-    group = group.reshape(-1)
-    by_key = {}
-    for g in range(group.max() + 1):
-        members = np.flatnonzero(group == g)
-        order = members[np.argsort(offset[members], kind="stable")]
-        by_key[tuple(keys[order[0]])] = (order, offset[order])
+    i, j = face_pairs.near_pairs(lows, highs, float(reach.max()) + tiny, key.reshape(-1), _searched(progress))
+    # The same way round: strictly off the plane (a coplanar face is a neighbour); the
+    # other way round: touching counts (a box's bottom on the floor).
+    apart, pair = np.abs(offset[i] - offset[j]), np.maximum(reach[i], reach[j])
+    keep = ((sign[i] != sign[j]) | (apart >= tiny)) & (apart <= pair + tiny)
+    keep &= np.all((lows[j] <= highs[i] + pair[:, None]) & (highs[j] >= lows[i] - pair[:, None]), axis=1)
+    i, j, pair = i[keep], j[keep], pair[keep]
+    # Each pair both ways round: either face may be the one the other rests on.
+    receiver, cover = usable[np.concatenate([i, j])], usable[np.concatenate([j, i])]
+    within = np.concatenate([pair, pair])
+    order = np.lexsort((cover, receiver))
+    receiver, cover, within = receiver[order], cover[order], within[order]
+    chosen = _contacting(scene, normals, receiver, cover, within, tiny)
+    convex = convex_faces(vertices, starts, scene.corner_vertices, normals)
     found: dict[int, list[np.ndarray]] = {}
-    tick, searched = _ticks(progress, len(usable)), 0
-    for key, (order, sorted_offset) in by_key.items():
-        opposite = by_key.get(key[:3] + (-key[3],))
-        for i, here in zip(order, sorted_offset):
-            tick(searched)
-            searched += 1
-            # The same way round: strictly off the plane (a coplanar face is a neighbour);
-            # the other way round: touching counts (a box's bottom on the floor).
-            ranges = [(order, sorted_offset, here + tiny, here + widest + tiny),
-                      (order, sorted_offset, here - widest - tiny, here - tiny)]
-            if opposite is not None:
-                ranges.append((*opposite, here - widest - tiny, here + widest + tiny))
-            for members, offsets, lo, hi in ranges:
-                lo, hi = np.searchsorted(offsets, lo, "left"), np.searchsorted(offsets, hi, "right")
-                near, apart = members[lo:hi], np.abs(offsets[lo:hi] - here)
-                pair = np.maximum(reach[near], reach[i])
-                near, pair = near[apart <= pair + tiny], pair[apart <= pair + tiny]
-                meets = np.all((lows[near] <= highs[i] + pair[:, None]) & (highs[near] >= lows[i] - pair[:, None]),
-                               axis=1)
-                for j, within in zip(near[meets], pair[meets]):
-                    _consider(found, usable[i], usable[j], scene, normals, float(within), tiny)
+    for r, c in zip(receiver[chosen].tolist(), cover[chosen].tolist()):
+        outline = positions[starts[c]:starts[c + 1]]
+        if len(outline) > 3 and not convex[c]:
+            triangles, _ = triangulate(outline, np.array([0, len(outline)]), np.arange(len(outline)),
+                                       normals[c][None])
+            found.setdefault(r, []).extend(outline[t] for t in triangles)
+        else:
+            found.setdefault(r, []).append(outline)
     return found
 
 
-def _consider(found, receiver, cover, scene, normals, gap, tiny):
-    """Record ``cover`` as an outline on ``receiver`` if it lies within the gap on a side of
-    it that is a surface, and is not merely a coplanar neighbour."""
-    facing = float(normals[receiver] @ normals[cover])
-    if abs(facing) < PARALLEL:
-        return
-    outline, base = (scene.vertices[scene.corner_vertices[scene.face_starts[f]:scene.face_starts[f + 1]]]
-                     for f in (cover, receiver))
-    height = (outline - base[0]) @ normals[receiver]
-    if height.max() - height.min() > gap:
-        return
-    distance = float(height.mean())
-    front = -tiny <= distance <= gap + tiny
-    back = scene.two_sided[receiver] and -gap - tiny <= distance <= tiny
-    if not (front or back):
-        return
-    if abs(distance) <= tiny and facing > 0:
-        return          # the same plane, the same way: a neighbouring face, not a contact
-    if len(outline) > 3 and not convex_faces(outline, np.array([0, len(outline)]), np.arange(len(outline)),
-                                              normals[cover][None])[0]:
-        triangles, _ = triangulate(outline, np.array([0, len(outline)]), np.arange(len(outline)),
-                                   normals[cover][None])
-        found.setdefault(receiver, []).extend(outline[t] for t in triangles)
-    else:
-        found.setdefault(receiver, []).append(outline)
+def _contacting(scene, normals, receiver, cover, gap, tiny) -> np.ndarray:
+    """Where ``cover`` (a face per pair) lies within ``gap`` on a side of ``receiver`` that
+    is a surface, nearly parallel, and is not merely a coplanar neighbour, (p,) bool."""
+    if len(receiver) == 0:
+        return np.zeros(0, bool)
+    starts, positions = scene.face_starts, scene.vertices[scene.corner_vertices]
+    facing = np.einsum("pd,pd->p", normals[receiver], normals[cover])
+    counts = np.diff(starts)[cover]
+    first, place = face_pairs.segments_of(counts)
+    owner = np.repeat(np.arange(len(cover)), counts)
+    base = positions[starts[receiver]]
+    height = np.einsum("kd,kd->k", positions[starts[cover][owner] + place] - base[owner], normals[receiver][owner])
+    low, high = np.minimum.reduceat(height, first), np.maximum.reduceat(height, first)
+    distance = np.add.reduceat(height, first) / counts
+    front = (-tiny <= distance) & (distance <= gap + tiny)
+    back = scene.two_sided[receiver] & (-gap - tiny <= distance) & (distance <= tiny)
+    neighbour = (np.abs(distance) <= tiny) & (facing > 0)     # the same plane, the same way
+    return (np.abs(facing) >= PARALLEL) & (high - low <= gap) & (front | back) & ~neighbour
+
+
+def _searched(progress):
+    """progress("patches", done, total) for a search, at most every REPORT_SECONDS."""
+    if progress is None:
+        return None
+    ticks = {}
+
+    def searched(done: int, total: int) -> None:
+        tick = ticks.setdefault(total, _ticks(progress, total))
+        tick(done, last=done >= total)
+
+    return searched
 
 
 def _plane_frame(normal: np.ndarray) -> np.ndarray:
