@@ -18,6 +18,7 @@ import numpy as np
 
 from . import clipping, face_pairs
 from .polygons import convex_faces, triangulate
+from .rows import unique_rows
 from .scene import CheckedScene
 
 # Faces count as resting on (or hanging just off) each other when their planes are
@@ -205,7 +206,7 @@ def _crossings(checked: CheckedScene, depth: float, progress=None) -> dict[int, 
     # Neighbours in a mesh meet (a corner in one place), they do not pass through each
     # other: a smooth surface's warped quads lie off each other's planes by their warp.
     # Vertices at one place are one (meshes that are not welded, faces of separate polygons).
-    welded = np.unique(np.round(vertices / tiny).astype(np.int64), axis=0, return_inverse=True)[1].reshape(-1)
+    welded = unique_rows(np.round(vertices / tiny).astype(np.int64))[1]
     crossing &= ~_share_a_vertex(welded[scene.corner_vertices], a_corners, b_corners, count[a], count[b])
     # A shallow part on one side (sunk, or poking out) of a face that goes on past
     # ``depth`` on the other (smaller faces are within one patch anyway).
@@ -277,10 +278,10 @@ def _covers(checked: CheckedScene, gap: float, emitter_gap: float, progress=None
     sign = np.sign(normals[usable, np.abs(normals[usable]).argmax(axis=1)])
     canonical = normals[usable] * sign[:, None]
     offset = np.einsum("fd,fd->f", canonical, positions[starts[usable]])
-    _, key = np.unique(np.round(canonical / 0.02).astype(np.int64), axis=0, return_inverse=True)
+    _, key = unique_rows(np.round(canonical / 0.02).astype(np.int64))
     tiny = 1e-6 * max(float(np.ptp(vertices, axis=0).max()), 1e-9)
     reach = np.where(scene.emission[usable].max(axis=1) > 0, max(gap, emitter_gap), gap)
-    i, j = face_pairs.near_pairs(lows, highs, float(reach.max()) + tiny, key.reshape(-1), _searched(progress))
+    i, j = face_pairs.near_pairs(lows, highs, float(reach.max()) + tiny, key, _searched(progress))
     # The same way round: strictly off the plane (a coplanar face is a neighbour); the
     # other way round: touching counts (a box's bottom on the floor).
     apart, pair = np.abs(offset[i] - offset[j]), np.maximum(reach[i], reach[j])

@@ -1,10 +1,12 @@
 """Pairs of faces whose bounds come within a distance of each other: the contacts' broad phase.
 
-A sweep along one axis, in numpy: boxes sorted by their low end, each paired with the
-boxes that start before its high end (plus the distance), then kept where they also meet
-on the other two axes. The axis is the one that makes the fewest pairs: a room's walls
-are flat across one axis each, and sweeping along that axis would pair every face of a
-wall with every other. Pairs are made a chunk at a time so that memory stays bounded.
+A sweep along one direction, in numpy: boxes sorted by the low end of their shadow on it,
+each paired with the boxes that start before its high end (plus the distance), then kept
+where they meet on all three axes. The direction is the one of a few that makes the
+fewest pairs: a room's walls are flat across one axis each, and sweeping along that axis
+would pair every face of a wall with every other (840k pairs for a wall of 36 × 36 faces);
+along a direction askew to every axis the faces of any flat grid spread out (about 36 a
+face). Pairs are made a chunk at a time so that memory stays bounded.
 """
 
 from __future__ import annotations
@@ -15,6 +17,10 @@ import numpy as np
 
 # Candidate pairs made at once (a few arrays of this many int64).
 CHUNK_PAIRS = 1 << 21
+# The directions tried: the axes, and two askew to all three (no simple ratio between
+# their components, so no grid of faces lines up along them).
+DIRECTIONS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0],
+                       [1.0, 1.618034, 2.414214], [-2.236068, 1.0, 1.732051]])
 
 
 def near_pairs(lows: np.ndarray, highs: np.ndarray, distance: float, group: np.ndarray | None = None,
@@ -31,10 +37,13 @@ def near_pairs(lows: np.ndarray, highs: np.ndarray, distance: float, group: np.n
         shift = (np.unique(group, return_inverse=True)[1].reshape(-1) * span)[:, None]
         lows, highs = lows + shift, highs + shift
     best = None
-    for axis in range(3):
-        order = np.argsort(lows[:, axis], kind="stable")
-        sorted_low = lows[order, axis]
-        ends = np.searchsorted(sorted_low, highs[order, axis] + distance, "right")
+    for direction in DIRECTIONS / np.linalg.norm(DIRECTIONS, axis=1)[:, None]:
+        # A box's shadow on the direction; boxes within ``distance`` on every axis have
+        # shadows within ``distance`` times the direction's 1-norm.
+        low = np.minimum(lows * direction, highs * direction).sum(axis=1)
+        high = np.maximum(lows * direction, highs * direction).sum(axis=1)
+        order = np.argsort(low, kind="stable")
+        ends = np.searchsorted(low[order], high[order] + distance * np.abs(direction).sum(), "right")
         counts = np.maximum(ends - np.arange(1, n + 1), 0)
         total = int(counts.sum())
         if best is None or total < best[0]:

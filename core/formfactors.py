@@ -7,6 +7,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from . import contour
 from .errors import SceneError
 from .geometry import PatchGeometry
 from .sampling import cosine_directions, job_rng, shuffled_strata
@@ -138,7 +139,8 @@ def point_to_polygons(points: np.ndarray, normals: np.ndarray, polygons: np.ndar
     """Exact form factor from a differential area to a polygon (Lambert's contour integral).
 
     The polygon is clipped to the hemisphere above each point first, and counts only
-    where the point faces the polygon's lit (right-hand normal) side.
+    where the point faces the polygon's lit (right-hand normal) side (compiled:
+    core/contour.py).
 
     Parameters
     ----------
@@ -150,42 +152,9 @@ def point_to_polygons(points: np.ndarray, normals: np.ndarray, polygons: np.ndar
     -------
     (k,) float64
     """
-    relative = polygons - points[:, None, :]
-    height = np.einsum("kmd,kd->km", relative, normals)
-    clipped, count = _clip_above(relative, height)
-    total = np.zeros(len(points))
-    m = clipped.shape[1]
-    for a in range(m):
-        ra, rb = clipped[:, a], clipped[:, (a + 1) % m]
-        cross = np.cross(ra, rb)
-        length = np.linalg.norm(cross, axis=1)
-        angle = np.arctan2(length, np.einsum("kd,kd->k", ra, rb))
-        along = np.einsum("kd,kd->k", cross, normals)
-        total += np.where(length > 1e-300, angle * along / np.where(length > 0, length, 1), 0.0)
-    front = np.einsum("kd,kd->k", -relative[:, 0], polygon_normals) > 0
-    return np.where(front & (count >= 3), np.abs(total) / (2 * np.pi), 0.0)
-
-
-def _clip_above(relative: np.ndarray, height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sutherland–Hodgman clip of each polygon to height ≥ 0, padded by repeating a corner.
-
-    Returns (k, 2m, 3) corners and (k,) how many are real.
-    """
-    k, m, _ = relative.shape
-    nxt = np.roll(np.arange(m), -1)
-    inside = height >= 0
-    crosses = inside != inside[:, nxt]
-    denom = height - height[:, nxt]
-    t = np.where(crosses, height / np.where(crosses, denom, 1), 0.0)
-    crossing = relative + t[..., None] * (relative[:, nxt] - relative)
-    slots = np.stack([relative, crossing], axis=2).reshape(k, 2 * m, 3)
-    valid = np.stack([inside, crosses], axis=2).reshape(k, 2 * m)
-    order = np.argsort(~valid, axis=1, kind="stable")
-    slots = np.take_along_axis(slots, order[..., None], axis=1)
-    count = valid.sum(axis=1)
-    last = np.take_along_axis(slots, np.maximum(count - 1, 0)[:, None, None], axis=1)
-    pad = np.arange(2 * m)[None, :] >= count[:, None]
-    return np.where(pad[..., None], last, slots), count
+    as_float = lambda array: np.asarray(array, np.float64)
+    return contour.point_to_polygons(as_float(points), as_float(normals), as_float(polygons),
+                                     as_float(polygon_normals))
 
 
 def _analytic(geometry: PatchGeometry, rows: np.ndarray, settings: FormFactorSettings,

@@ -19,6 +19,7 @@ from . import kernels, sparse
 from .geometry import PatchGeometry
 from .lighting import DirectLights
 from .patches import Patches
+from .rows import unique_rows
 from .sampling import job_rng
 from .sparse import SparseBlock
 
@@ -133,7 +134,7 @@ def _on_outlines(patches: Patches, patch: np.ndarray) -> np.ndarray:
         return covered
     extent = max(float(np.ptp(patches.node_positions, axis=0).max()), 1e-9)
     keys = np.round(patches.node_positions / (1e-7 * extent)).astype(np.int64)
-    place = np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1)
+    place = unique_rows(keys)[1]
     under = np.zeros(place.max() + 1, bool)
     under[place[covered]] = True
     return ~covered & under[place]

@@ -32,9 +32,11 @@ DENSE_BYTES_PER_ENTRY = {"jacobi": 5, "gauss_seidel": 17, "progressive": 17}
 LU_BAND_BYTES_PER_ENTRY = 8
 # Bytes per patch besides F (patch and node arrays, the Embree scene, gather and
 # direct-light temporaries: an upper bound from /usr/bin/time -v of bench/scale.py), and
-# what any bake holds whatever its size.
+# what any bake holds whatever its size: 12 MiB since the contour integral runs compiled
+# (core/contour.py; its numpy chunks held ~9 MiB more, and tests/core/test_memory.py's
+# dense Cornell bakes peak at 72 MiB with LU and 17 MiB with Jacobi).
 PATCH_BYTES = 4096
-FIXED_BYTES = 32 << 20
+FIXED_BYTES = 12 << 20
 # Below this many patches the dense analytic F is exact and cheap enough (seconds) that
 # auto prefers it; above it the sparse method is faster for the same error
 # (docs/methods.md).

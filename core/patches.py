@@ -11,6 +11,7 @@ import numpy as np
 from .contacts import split_at_contacts
 from .errors import SceneError
 from .polygons import triangulate
+from .rows import unique_rows
 from . import textures
 from .sampling import stratum_centres
 from .scene import CheckedScene, Scene
@@ -365,8 +366,7 @@ def _weld_nodes(scene, corners, face, side, covered):
         np.stack([scene.surface[corner_face], np.full(len(corner_face), kind, np.int64)], axis=1),
         np.round(scene.vertices[scene.corner_vertices] / step).astype(np.int64)], axis=1)
         for kind in (2, 3, -2, -1)]                       # 2·side + covered: front, then back
-    unique, inverse = np.unique(np.concatenate([keys, *corner_keys]), axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    unique, inverse = unique_rows(np.concatenate([keys, *corner_keys]))
     patch_ids = inverse[:len(keys)]
     used, nodes = np.unique(patch_ids, return_inverse=True)  # drop keys only scene corners have
     node_positions = np.zeros((len(used), 3))
