@@ -127,3 +127,22 @@ def under(polygon: np.ndarray, points: np.ndarray, starts: np.ndarray, frame: np
         if inside:
             return True
     return False
+
+
+@njit(cache=True)
+def distinct(polygon: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Which corners are not where the corner before them is, (m,) bool: within 1e-12 of
+    the largest coordinate (at least 1) as seen in the plane."""
+    m = polygon.shape[0]
+    flat = np.empty((m, 2))
+    largest = 1.0
+    for k in range(m):
+        for a in range(2):
+            flat[k, a] = polygon[k, 0] * frame[a, 0] + polygon[k, 1] * frame[a, 1] + polygon[k, 2] * frame[a, 2]
+            largest = max(largest, abs(flat[k, a]))
+    keep = np.empty(m, np.bool_)
+    for k in range(m):
+        dx, dy = flat[k, 0] - flat[k - 1, 0], flat[k, 1] - flat[k - 1, 1]
+        keep[k] = np.sqrt(dx * dx + dy * dy) > 1e-12 * largest
+    return keep
+

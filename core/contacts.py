@@ -78,12 +78,14 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
     # Only pieces whose bounds meet an outline's can be cut or lie under it: the others
     # stay as they are without a polygon clipped (a floor of a million pieces under one box).
     work = []
+    by_face = np.argsort(face, kind="stable")
+    first = np.searchsorted(face[by_face], np.arange(checked.scene.face_count + 1))
     for receiver, outlines in covers.items():
         frame = _plane_frame(checked.normals[receiver])
         flat_outlines = [_counter_clockwise(outline @ frame.T) for outline in outlines]
         outline_low = np.array([o.min(axis=0) for o in flat_outlines])
         outline_high = np.array([o.max(axis=0) for o in flat_outlines])
-        indices = np.flatnonzero(face == receiver)
+        indices = by_face[first[receiver]:first[receiver + 1]]
         step = max(1, MEETS_CELLS // len(flat_outlines))
         for start in range(0, len(indices), step):                       # (rows, outlines) at a time
             if progress is not None:
@@ -95,21 +97,21 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
             meets = np.all((low[:, None] <= outline_high[None] + slack)
                            & (high[:, None] >= outline_low[None] - slack), axis=2)
             for row in np.flatnonzero(meets.any(axis=1)):
-                work.append((receiver, frame, rows[row], [flat_outlines[k] for k in np.flatnonzero(meets[row])]))
+                work.append((receiver, frame, rows[row], _packed([flat_outlines[k] for k in np.flatnonzero(meets[row])])))
     out_pieces, out_face, out_covered = [], [], []
     kept = np.ones(len(face), bool)
     tick = _ticks(progress, len(work))
-    for done, (receiver, frame, index, flat_outlines) in enumerate(work):
+    for done, (receiver, frame, index, packed) in enumerate(work):
         tick(done)
         polygon = pieces[index, :3 if is_triangle[index] else 4]
-        parts = _cut(polygon, flat_outlines, frame)
+        parts = _cut(polygon, packed, frame)
         if len(parts) == 1:
-            covered[index] = _under(parts[0], flat_outlines, frame)
+            covered[index] = _under(parts[0], packed, frame)
             continue
         kept[index] = False
         area = _area(polygon[:, :3] @ frame.T)
         for part in parts:
-            under = _under(part, flat_outlines, frame)
+            under = _under(part, packed, frame)
             for small in _as_patches(part, frame, SLIVER * area):
                 out_pieces.append(small)
                 out_face.append(receiver)
@@ -342,22 +344,26 @@ def _searched(progress):
 
 def _plane_frame(normal: np.ndarray) -> np.ndarray:
     """Two unit axes (2, 3) of the plane with ``normal``, right-handed about it."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(helper, normal)
-    u /= np.linalg.norm(u)
-    return np.stack([u, np.cross(normal, u)])
+    x, y, z = (float(c) for c in normal)
+    # u = helper × normal, the helper x (or y where the normal is near x); v = normal × u.
+    u = (0.0, -z, y) if abs(x) < 0.9 else (z, 0.0, -x)
+    length = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]) ** 0.5
+    u = (u[0] / length, u[1] / length, u[2] / length)
+    v = (y * u[2] - z * u[1], z * u[0] - x * u[2], x * u[1] - y * u[0])
+    return np.array([u, v])
 
 
-def _cut(polygon: np.ndarray, outlines: list[np.ndarray], frame: np.ndarray) -> list[np.ndarray]:
-    """A convex polygon (m, d) cut by the outlines (as seen along the plane's normal) into
-    convex parts; [polygon] when no outline crosses it (compiled: core/clipping.py)."""
-    return list(clipping.cut(np.ascontiguousarray(polygon, np.float64), *_packed(outlines),
+def _cut(polygon: np.ndarray, packed: tuple[np.ndarray, np.ndarray], frame: np.ndarray) -> list[np.ndarray]:
+    """A convex polygon (m, d) cut by the ``_packed`` outlines (as seen along the plane's
+    normal) into convex parts; [polygon] when no outline crosses it (compiled:
+    core/clipping.py)."""
+    return list(clipping.cut(np.ascontiguousarray(polygon, np.float64), *packed,
                              np.ascontiguousarray(frame, np.float64), SLIVER))
 
 
-def _under(polygon: np.ndarray, outlines: list[np.ndarray], frame: np.ndarray) -> bool:
+def _under(polygon: np.ndarray, packed: tuple[np.ndarray, np.ndarray], frame: np.ndarray) -> bool:
     """Whether a part (wholly inside or outside each outline) lies under one: its centroid."""
-    return bool(clipping.under(np.ascontiguousarray(polygon, np.float64), *_packed(outlines),
+    return bool(clipping.under(np.ascontiguousarray(polygon, np.float64), *packed,
                                np.ascontiguousarray(frame, np.float64)))
 
 
@@ -373,29 +379,21 @@ def _counter_clockwise(flat: np.ndarray) -> np.ndarray:
 
 def _clip(polygon, frame, direction, limit):
     """The part of a convex polygon (m, d) where direction·(position in the plane) ≥ limit
-    (Sutherland–Hodgman against one line), attributes interpolated along the edges."""
-    value = polygon[:, :3] @ frame.T @ direction - limit
-    out = []
-    for k in range(len(polygon)):
-        here, there = polygon[k], polygon[(k + 1) % len(polygon)]
-        a, b = value[k], value[(k + 1) % len(polygon)]
-        if a >= 0:
-            out.append(here)
-        if (a > 0 > b) or (a < 0 < b):      # strictly across: a corner on the line is kept once
-            out.append(here + (a / (a - b)) * (there - here))
-    return np.array(out) if out else np.zeros((0, polygon.shape[1]))
+    (Sutherland–Hodgman against one line), attributes interpolated along the edges
+    (compiled: core/clipping.py)."""
+    return clipping.clip(np.ascontiguousarray(polygon, np.float64), np.ascontiguousarray(frame, np.float64),
+                         float(direction[0]), float(direction[1]), float(limit))
 
 
 def _as_patches(polygon: np.ndarray, frame: np.ndarray, least: float) -> list[np.ndarray]:
     """A convex polygon as one triangle or quad, or as a fan of triangles; corners that
     repeat dropped first, and fan triangles of no area (collinear corners) left out."""
-    flat = polygon[:, :3] @ frame.T
-    distinct = np.linalg.norm(flat - np.roll(flat, 1, axis=0), axis=1) > 1e-12 * max(1.0, np.abs(flat).max())
-    polygon = polygon[distinct]
+    frame = np.ascontiguousarray(frame, np.float64)
+    polygon = polygon[clipping.distinct(np.ascontiguousarray(polygon, np.float64), frame)]
     if len(polygon) == 4 or len(polygon) == 3:
         return [polygon]
     fan = [polygon[[0, k, k + 1]] for k in range(1, len(polygon) - 1)]
-    return [t for t in fan if _area(t[:, :3] @ frame.T) > least]
+    return [t for t in fan if clipping.plane_area(t, frame) > least]
 
 
 def _signed_area(flat: np.ndarray) -> float:

@@ -143,7 +143,7 @@ def test_a_piece_cut_by_outlines_is_tiled_by_convex_parts_each_inside_or_outside
         piece = np.column_stack([flat, np.zeros(len(flat)), 2 * flat[:, 0] + 1, flat[:, 1] - flat[:, 0]])
         outlines = [convex(rng, int(rng.integers(3, 6)), rng.uniform(-1, 1, 2), rng.uniform(0.1, 0.6))
                     for _ in range(int(rng.integers(1, 4)))]
-        parts = contacts._cut(piece, outlines, frame)
+        parts = contacts._cut(piece, contacts._packed(outlines), frame)
         cut_any += len(parts) > 1
         total = sum(clipping.plane_area(part, frame) for part in parts)
         assert total == pytest.approx(clipping.plane_area(piece, frame), rel=1e-9)
