@@ -5,6 +5,7 @@ Usage::
     .venv/bin/python bench/cycles_bake_compare.py [--scene sample_scenes/cornell_box.blend] [--cuts 31]
         [--samples 16 64 256] [--reference-samples 1024] [--qualities draft medium]
         [--goral-args="--workers 0"] [--subdivide-emitters] [--gap 0.001] [--keep-blends]
+        [--irradiance] [--reference-seeds 2] [--reference-cache DIR] [--goral-runs 3]
         [--out out/bench/cycles_bake] [--quick]
 
 What runs:
@@ -58,12 +59,31 @@ the 0.1 mm gap inter-reflects to ρ_c·L/(1 − ρ_c·ρ_l) ≈ 28), while Goral
 whose material has Backface Culling one-sided and leaves that ceiling black. The
 errors on all corners are kept too (``error_all_corners``). The reference's own noise
 is in every error: Cycles' curve flattens as its samples approach the reference's.
+
+``--irradiance`` compares light without the surface's colour instead: Cycles' DIFFUSE bake
+with DIRECT + INDIRECT only (radiance over diffuse colour, E/π) against Goral's
+``Goral Irradiance`` (H/π), so a texture's sampling at the corners is in neither.
+``--reference-seeds 2`` bakes the reference twice (seeds 1 and 2) and compares against
+their mean; ``reference_noise`` is then the mean's own noise, estimated as half the relative
+L1 between the two (for independent noise |r₁ − r₂| is √2 times one bake's, the mean's
+1/√2 of one), and every Goral error gets ``less_reference_noise``, √(e² − n²): the error
+that would remain against a noise-free reference if the two add in quadrature (an
+estimate, named as one). ``--reference-cache DIR`` keeps reference bakes between runs,
+keyed by the scene file's hash, the cuts, samples, seed, bounces, passes and Blender.
 Emitters get their own figures (``emitters``): Goral's corners against the reference
 bake plus the EMIT bake.
 
 Equal-error speed-up of a Goral bake, as in ``bench/cycles_compare.py``: Cycles' seconds
 at Goral's error on Cycles' error/time polyline in log-log (the end segments extended
 past the measured points, flagged "extrapolated"), divided by Goral's wall time.
+``speedup_sqrt_line`` reads Cycles' time off its 1/√samples line instead, as issue 18
+asks: error = c/√s with c the geometric mean of error·√s over Cycles' bakes, seconds a
+least-squares line in s, and Goral's error put in. With ``--reference-seeds 2`` also
+``speedup_noise_corrected``: the same with the reference's noise n taken out of both
+sides in quadrature (Cycles' errors √(e² − n²) for c, Goral's √(e² − n²) put in). The
+reference's noise flattens Cycles' measured curve at high sample counts and is in
+Goral's error too, so the line against Goral's raw error understates the speed-up and
+the corrected one is the like-for-like figure (as far as quadrature holds for L1).
 
 Writes to ``--out``: results.json (every figure, the command line, machine and load
 average), error_vs_time.png, and Goral's reports and logs; with ``--keep-blends`` also
@@ -73,6 +93,7 @@ the subdivided scene and Goral's baked files.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -98,8 +119,13 @@ FULL = {"cuts": 31, "samples": [16, 64, 256], "reference_samples": 1024, "qualit
 QUICK = {"cuts": 7, "samples": [4, 16], "reference_samples": 64, "qualities": ["draft"]}
 MEASURES = ("pooled", "median")
 BAKE = "Cycles Bake"
-GORAL = "Goral"
+GORAL, GORAL_IRRADIANCE = "Goral", "Goral Irradiance"
 PASS_FILTER = {"DIRECT", "INDIRECT", "COLOR"}
+IRRADIANCE_PASS_FILTER = {"DIRECT", "INDIRECT"}
+
+
+def pass_filter(args: argparse.Namespace) -> set[str]:
+    return IRRADIANCE_PASS_FILTER if args.irradiance else PASS_FILTER
 
 
 # ---------------------------------------------------------------------------
@@ -243,13 +269,14 @@ def bake_cycles(scene: bpy.types.Scene, objects: list[bpy.types.Object], kind: s
     scene.cycles.bake_type = kind
     bake = scene.render.bake
     bake.target = "VERTEX_COLORS"
-    bake.use_pass_direct = bake.use_pass_indirect = bake.use_pass_color = True
+    bake.use_pass_direct = bake.use_pass_indirect = True
+    bake.use_pass_color = "COLOR" in pass_filter(args)
     bake.use_selected_to_active = False
     for obj in scene.objects:
         obj.select_set(obj in objects)
     bpy.context.view_layer.objects.active = objects[0]
     clock = time.perf_counter()
-    done = bpy.ops.object.bake(type=kind, pass_filter=PASS_FILTER if kind == "DIFFUSE" else set(),
+    done = bpy.ops.object.bake(type=kind, pass_filter=pass_filter(args) if kind == "DIFFUSE" else set(),
                                target="VERTEX_COLORS")
     seconds = time.perf_counter() - clock
     if done != {"FINISHED"}:
@@ -261,9 +288,43 @@ def bake_cycles(scene: bpy.types.Scene, objects: list[bpy.types.Object], kind: s
 # Goral
 # ---------------------------------------------------------------------------
 
+def sqrt_line_seconds(error: float, cycles: list[dict], measure: str, noise: float = 0.0) -> float:
+    """Cycles' seconds at ``error`` on its 1/√samples line, errors less ``noise`` in quadrature."""
+    def clean(e):
+        return math.sqrt(max(e * e - noise * noise, 0.0))
+    samples = np.array([c["samples"] for c in cycles], float)
+    errors_ = np.array([clean(c["error"][measure]) for c in cycles])
+    seconds = np.array([c["seconds"] for c in cycles])
+    target = clean(error)
+    if len(cycles) < 2 or target <= 0 or not np.all(errors_ > 0):
+        return math.nan
+    c = math.exp(float(np.mean(np.log(errors_ * np.sqrt(samples)))))
+    slope, intercept = np.polyfit(samples, seconds, 1)
+    return float(intercept + slope * (c / target) ** 2)
+
+
+def reference_bake(scene: bpy.types.Scene, objects: list[bpy.types.Object], seed: int,
+                   args: argparse.Namespace) -> tuple[dict[str, np.ndarray], float]:
+    """The reference DIFFUSE bake with ``seed``, from ``--reference-cache`` when it holds it."""
+    if args.reference_cache is None:
+        return bake_cycles(scene, objects, "DIFFUSE", args.reference_samples, seed, args)
+    key = hashlib.sha256(args.scene.read_bytes()).hexdigest()[:16]
+    settings = (f"{key}_c{args.cuts}{'e' if args.subdivide_emitters else ''}_s{args.reference_samples}_"
+                f"seed{seed}_b{args.bounces}_{'-'.join(sorted(pass_filter(args)))}_{bpy.app.version_string}")
+    cached = args.reference_cache / f"reference_{settings.replace(' ', '')}.npz"
+    if cached.exists():
+        data = np.load(cached)
+        print(f"  (reference seed {seed} from {cached})", flush=True)
+        return {name: data[name] for name in data.files if name != "__seconds"}, float(data["__seconds"])
+    colours, seconds = bake_cycles(scene, objects, "DIFFUSE", args.reference_samples, seed, args)
+    args.reference_cache.mkdir(parents=True, exist_ok=True)
+    np.savez(cached, __seconds=seconds, **colours)
+    return colours, seconds
+
+
 def bake_goral(blend: Path, quality: str, extra: list[str], out: Path, baked: Path,
-               expected: dict[str, int]) -> dict:
-    """Goral's CLI on ``blend``; wall seconds, the report and the ``Goral`` corners (or the failure)."""
+               expected: dict[str, int], attribute: str = GORAL) -> dict:
+    """Goral's CLI on ``blend``; wall seconds, the report and the ``attribute`` corners (or the failure)."""
     report, log = out / f"goral_{quality}_report.json", out / f"goral_{quality}.log"
     report.unlink(missing_ok=True)
     command = [sys.executable, "-m", "goral", "bake", str(blend), "-o", str(baked), "--quality", quality,
@@ -281,7 +342,7 @@ def bake_goral(blend: Path, quality: str, extra: list[str], out: Path, baked: Pa
             if len(obj.data.loops) != corners:
                 raise ValueError(f"{name!r} has {len(obj.data.loops)} corners after Goral's bake, "
                                  f"{corners} before: the write-back changed the mesh")
-            colours[name] = read_corners(obj.data, GORAL)
+            colours[name] = read_corners(obj.data, attribute)
         except (KeyError, ValueError) as error:
             result["failure"] = f"{quality}: {error}"
             return result
@@ -384,7 +445,13 @@ def summary(results: dict) -> str:
             continue
         notes = f"{g['patches']} patches, stages {g['stage_seconds_total']:.2f} s; equal-error speed-up " + \
             ", ".join(f"{m} {s['speedup']:.3g}×{' (extrapolated)' if s['extrapolated'] else ''}"
+                      f" ({s['speedup_sqrt_line']:.3g}× on the 1/√s line"
+                      + (f", {s['speedup_noise_corrected']:.3g}× less the reference's noise"
+                         if "speedup_noise_corrected" in s else "") + ")"
                       for m, s in g["speedup"].items())
+        if "less_reference_noise" in g["error"]:
+            notes += "; less the reference's noise " + ", ".join(
+                f"{m} {v:.4f}" for m, v in g["error"]["less_reference_noise"].items())
         lines.append(row("Goral", g["quality"], g["wall_seconds"], g["error"]) + "  " + notes)
     runs = [(f"{c['samples']}spp", c["error"]) for c in results["cycles"]] + \
         [(g["quality"], g["error"]) for g in results["goral"] if "failure" not in g]
@@ -431,6 +498,15 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                         help="keep the subdivided scene and Goral's baked files in --out")
     parser.add_argument("--out", type=Path, default=Path("out/bench/cycles_bake"),
                         help="folder for results.json, the plot, Goral's reports and logs (default: %(default)s)")
+    parser.add_argument("--goral-runs", type=int, default=1, metavar="N",
+                        help="bake each quality N times and keep the run of median wall time (default: %(default)s)")
+    parser.add_argument("--irradiance", action="store_true",
+                        help="compare light without colour: DIRECT + INDIRECT against 'Goral Irradiance'")
+    parser.add_argument("--reference-seeds", type=int, default=1, metavar="N",
+                        help="bake the reference N times (seeds 1..N) and compare against their mean; "
+                        "with 2 or more the reference's own noise is estimated (default: %(default)s)")
+    parser.add_argument("--reference-cache", type=Path, metavar="DIR",
+                        help="keep reference bakes here between runs")
     parser.add_argument("--quick", action="store_true",
                         help=f"a smoke test: {QUICK['cuts']} cuts, {QUICK['samples']} samples, a "
                         f"{QUICK['reference_samples']}-sample reference, draft only")
@@ -444,6 +520,10 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"--cuts must be 0 or more, got {args.cuts}")
     if min(args.samples + [args.reference_samples]) < 1:
         parser.error("sample counts must be at least 1")
+    if args.goral_runs < 1:
+        parser.error(f"--goral-runs must be at least 1, got {args.goral_runs}")
+    if args.reference_seeds < 1:
+        parser.error(f"--reference-seeds must be at least 1, got {args.reference_seeds}")
     if args.threads < 1:
         parser.error(f"--threads must be at least 1, got {args.threads}")
     if args.reference_samples <= max(args.samples):
@@ -481,8 +561,17 @@ def main(argv: list[str] | None = None) -> int:
     scene = bpy.context.scene
     meshes = mesh_objects(scene)
     bake_targets(meshes)
-    print(f"Cycles reference bake: {args.reference_samples} samples", flush=True)
-    reference, reference_seconds = bake_cycles(scene, meshes, "DIFFUSE", args.reference_samples, 1, args)
+    print(f"Cycles reference bake: {args.reference_samples} samples, {args.reference_seeds} seed(s)", flush=True)
+    references = [reference_bake(scene, meshes, seed, args) for seed in range(1, args.reference_seeds + 1)]
+    reference_seconds = references[0][1]
+    reference = {name: np.mean([r[name] for r, _ in references], axis=0) for name in references[0][0]}
+    noise = None
+    if len(references) > 1:
+        # Half the L1 between two bakes is the noise of their mean (see the module's text).
+        noise = {m: v / 2 for m, v in errors(references[0][0], references[1][0], objects).items()
+                 if m in MEASURES}
+        print(f"reference noise (mean of {len(references)}): pooled {noise['pooled']:.4f}, "
+              f"median {noise['median']:.4f}", flush=True)
     emission = {}
     if emitters:
         emission, _ = bake_cycles(scene, [bpy.data.objects[name] for name in emitters], "EMIT", 1, 0, args)
@@ -497,18 +586,32 @@ def main(argv: list[str] | None = None) -> int:
     goral = []
     expected = {name: f["corners"] for name, f in objects.items()}
     for quality in args.qualities:
-        baked = bake_goral(blend, quality, shlex.split(args.goral_args), out, blends / f"goral_{quality}.blend",
-                           expected)
+        runs = [bake_goral(blend, quality, shlex.split(args.goral_args), out, blends / f"goral_{quality}.blend",
+                           expected, GORAL_IRRADIANCE if args.irradiance else GORAL)
+                for _ in range(args.goral_runs)]
+        # The run of median wall time stands for the quality (this machine's noise is ±15 %).
+        baked = sorted(runs, key=lambda run: run["wall_seconds"])[len(runs) // 2]
+        baked["wall_seconds_runs"] = [run["wall_seconds"] for run in runs]
         colours = baked.pop("colours", None)
         if colours is not None:
             baked["error"] = errors(colours, reference, objects)
             baked["emitters"] = emitter_figures(colours, reference, emission, emitters)
+            if noise is not None:
+                baked["error"]["less_reference_noise"] = {
+                    m: math.sqrt(max(baked["error"][m] ** 2 - noise[m] ** 2, 0.0)) for m in MEASURES}
             baked["speedup"] = {}
             for m in MEASURES:
                 seconds, extrapolated = cycles_compare.cycles_seconds_at(baked["error"][m], points[m])
+                line = sqrt_line_seconds(baked["error"][m], cycles, m)
                 baked["speedup"][m] = {"cycles_seconds": seconds, "extrapolated": extrapolated,
                                        "speedup": seconds / baked["wall_seconds"],
-                                       "speedup_stages_only": seconds / baked["stage_seconds_total"]}
+                                       "speedup_stages_only": seconds / baked["stage_seconds_total"],
+                                       "cycles_seconds_sqrt_line": line,
+                                       "speedup_sqrt_line": line / baked["wall_seconds"]}
+                if noise is not None:
+                    corrected = sqrt_line_seconds(baked["error"][m], cycles, m, noise[m])
+                    baked["speedup"][m]["cycles_seconds_noise_corrected"] = corrected
+                    baked["speedup"][m]["speedup_noise_corrected"] = corrected / baked["wall_seconds"]
             print(f"Goral {quality}: {baked['wall_seconds']:.2f} s, error pooled {baked['error']['pooled']:.4f}",
                   flush=True)
         else:
@@ -523,8 +626,9 @@ def main(argv: list[str] | None = None) -> int:
         "scene": str(args.scene.resolve()),
         "settings": {"cuts": args.cuts, "subdivide_emitters": args.subdivide_emitters, "gap_m": args.gap,
                      "bounces": args.bounces, "threads": args.threads, "goral_args": args.goral_args,
-                     "bake": {"type": "DIFFUSE", "pass_filter": sorted(PASS_FILTER), "target": "VERTEX_COLORS",
-                              "attribute": f"{BAKE} (FLOAT_COLOR, CORNER)"},
+                     "bake": {"type": "DIFFUSE", "pass_filter": sorted(pass_filter(args)),
+                              "target": "VERTEX_COLORS", "attribute": f"{BAKE} (FLOAT_COLOR, CORNER)",
+                              "goral_attribute": GORAL_IRRADIANCE if args.irradiance else GORAL},
                      "blender": bpy.app.version_string},
         "machine": facts,
         "corners": {"all": sum(f["corners"] for f in objects.values()), "compared": compared,
@@ -537,7 +641,8 @@ def main(argv: list[str] | None = None) -> int:
                            "reference_mean": reference[name].mean(axis=0).tolist()}
                     for name, f in objects.items()},
         "excluded_emitters": emitters,
-        "reference": {"samples": args.reference_samples, "seed": 1, "seconds": reference_seconds},
+        "reference": {"samples": args.reference_samples, "seeds": list(range(1, args.reference_seeds + 1)),
+                      "seconds": reference_seconds, "noise": noise},
         "cycles": cycles,
         "cycles_fit": {m: cycles_compare.log_log_fit(points[m]) for m in MEASURES},
         "goral": goral,
