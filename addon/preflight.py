@@ -22,7 +22,9 @@ from .messages import in_panel_words
 GEOMETRY = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 # The estimate of a bake's time from the click to the colours (Terms.row): fitted by
 # `bench/preflight.py --fit` on the six sample scenes at Draft and Medium, baked through
-# the add-on on 2 cores (docs/results/preflight.json), checked on four scenes not fitted:
+# the add-on on 2 cores (docs/results/preflight.json; fitted again on 2026-12-22 after the
+# contacts and the contour integral got fast, which halved the per-patch cost and made
+# faces cost nothing a bake can tell), checked on four scenes not fitted:
 # - a pass casts about 1.5 times its patches' form-factor and gather rays (the gather's
 #   nodes, one per patch corner, are about as many as the patches), plus ~20 shadow rays
 #   a patch and light;
@@ -33,12 +35,12 @@ GEOMETRY = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 #   seconds per object whose materials Cycles evaluates first (node set-ups).
 RAYS_PER_PASS = 1.5
 SHADOW_RAYS_PER_LIGHT = 20.0
-RAYS_PER_CORE_SECOND = 1.0e6
-SECONDS_PER_PATCH = 1.6e-4
-SECONDS_PER_FACE = 1.1e-4
-SECONDS_PER_PATCH_OBJECT = 1.8e-5
-CYCLES_SECONDS_PER_OBJECT = 5.8
-FIXED_SECONDS = 0.3
+RAYS_PER_CORE_SECOND = 1.95e6
+SECONDS_PER_PATCH = 6.3e-5
+SECONDS_PER_FACE = 0.0
+SECONDS_PER_PATCH_OBJECT = 7.8e-6
+CYCLES_SECONDS_PER_OBJECT = 2.0
+FIXED_SECONDS = 0.21
 # Local Workers' start to their first job, when they start (bench/ui.py --local-workers:
 # 7.8–10.2 s on 2 busy cores, docs/results/ui_local_workers.json).
 FARM_START_SECONDS = 8.0

@@ -154,11 +154,14 @@ def measure(name: str, quality: str, folder: Path) -> dict:
 
 def fit(rows: list[dict]) -> dict:
     """The constants of addon/preflight.py that fit these bakes' seconds (least squares on
-    relative error, so a 1 s bake counts as much as a 20 s one)."""
+    relative error, so a 1 s bake counts as much as a 20 s one; none negative, since each
+    term is work that takes time: a free fit gave faces a negative cost)."""
+    from scipy.optimize import nnls
+
     terms = np.array([row["terms"] for row in rows])
     seconds = np.array([row["seconds"] for row in rows])
     weights = 1 / seconds
-    found, *_ = np.linalg.lstsq(terms * weights[:, None], seconds * weights, rcond=None)
+    found, _ = nnls(terms * weights[:, None], seconds * weights)
     constant, per_patch, per_face, per_ray, per_patch_object, per_cycles_object = found
     return {"FIXED_SECONDS": constant, "SECONDS_PER_PATCH": per_patch, "SECONDS_PER_FACE": per_face,
             "RAYS_PER_CORE_SECOND": 1 / per_ray if per_ray > 0 else float("inf"),
