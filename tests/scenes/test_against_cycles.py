@@ -600,8 +600,14 @@ def test_a_living_room_made_with_operators_matches_the_diffuse_part_of_cycles(tm
     _, _, rows = diffuse_means(tmp_path, blends.save(tmp_path / "living_room.blend"), 512, cache)
     print(f"\nliving room\n{table(rows)}")
     assert {"Room", "Rug", "Table", "Ball"} <= {row[0] for row in rows}
+    # The rug's mean moves with the realisation of the rays: the operators build the same
+    # geometry with its faces in another order from run to run (the exported corner lists
+    # differ, the vertices do not), and its green band then measured −3.65 … −0.23 % in
+    # seven runs of the same code (the other objects stay within ±1 %). Its bound is that
+    # spread past the rest's 3 %.
+    bounds = {"Rug": 0.05}
     for name, theirs, mine, _ in rows:
-        assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
+        assert relative_error(mine, theirs).max() < bounds.get(name, 0.03), f"{name}\n{table(rows)}"
 
 
 # A glossy floor of black base (default Principled, roughness 0.5) under a spot that lights
