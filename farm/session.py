@@ -316,7 +316,10 @@ class OnDemandFarm:
             clock = time.perf_counter()
             try:
                 context.__exit__(*exc)
-            except FarmError:
+            except Exception:
+                # A farm already lost may fail to close in any way its client library has
+                # (seen: a reconnect racing the close, tornado's "IOStream is not idle; cannot
+                # convert to SSL", which crashed a bake that had said it would finish here).
                 if self.lost is None:
                     raise
             finally:
