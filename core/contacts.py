@@ -78,14 +78,13 @@ def split_at_contacts(pieces: np.ndarray, face: np.ndarray, is_triangle: np.ndar
     # Only pieces whose bounds meet an outline's can be cut or lie under it: the others
     # stay as they are without a polygon clipped (a floor of a million pieces under one box).
     work = []
-    by_face = np.argsort(face, kind="stable")
-    first = np.searchsorted(face[by_face], np.arange(checked.scene.face_count + 1))
+    pieces_of = _pieces_of(face, checked.scene.face_count)
     for receiver, outlines in covers.items():
         frame = _plane_frame(checked.normals[receiver])
         flat_outlines = [_counter_clockwise(outline @ frame.T) for outline in outlines]
         outline_low = np.array([o.min(axis=0) for o in flat_outlines])
         outline_high = np.array([o.max(axis=0) for o in flat_outlines])
-        indices = by_face[first[receiver]:first[receiver + 1]]
+        indices = pieces_of(receiver)
         step = max(1, MEETS_CELLS // len(flat_outlines))
         for start in range(0, len(indices), step):                       # (rows, outlines) at a time
             if progress is not None:
@@ -139,12 +138,13 @@ def _split_at_crossings(pieces, face, is_triangle, checked: CheckedScene, depth:
     scene, normals = checked.scene, checked.normals
     kept = np.ones(len(face), bool)
     out = []
+    pieces_of = _pieces_of(face, scene.face_count)
     tick = _ticks(progress, len(crossing))
     for done, (receiver, planes) in enumerate(crossing.items()):
         tick(done)
         frame = _plane_frame(normals[receiver])
         offset = float(normals[receiver] @ scene.vertices[scene.corner_vertices[scene.face_starts[receiver]]])
-        indices = np.flatnonzero(face == receiver)
+        indices = pieces_of(receiver)
         box_low = np.array([plane[2] for plane in planes])
         box_high = np.array([plane[3] for plane in planes])
         corners = pieces[indices, :, :3]
@@ -154,10 +154,10 @@ def _split_at_crossings(pieces, face, is_triangle, checked: CheckedScene, depth:
             index = indices[row]
             polygon = pieces[index, :3 if is_triangle[index] else 4]
             parts = [polygon]
+            area = _area(polygon[:, :3] @ frame.T)
             for normal, distance, _, _ in (planes[k] for k in np.flatnonzero(meets[row])):
                 direction = frame @ normal
                 limit = distance - offset * float(normal @ normals[receiver])
-                area = _area(polygon[:, :3] @ frame.T)
                 split = []
                 for part in parts:
                     sides = [_clip(part, frame, sign * direction, sign * limit) for sign in (1.0, -1.0)]
@@ -169,7 +169,6 @@ def _split_at_crossings(pieces, face, is_triangle, checked: CheckedScene, depth:
             if len(parts) == 1:
                 continue
             kept[index] = False
-            area = _area(polygon[:, :3] @ frame.T)
             out.extend((receiver, small) for part in parts for small in _as_patches(part, frame, SLIVER * area))
     tick(len(crossing), last=True)
     if not out:
@@ -329,15 +328,24 @@ def _contacting(scene, normals, receiver, cover, gap, tiny) -> np.ndarray:
     return (np.abs(facing) >= PARALLEL) & (high - low <= gap) & (front | back) & ~neighbour
 
 
+def _pieces_of(face: np.ndarray, face_count: int):
+    """pieces_of(f): the indices of the pieces of scene face f, in order (one sort for all)."""
+    by_face = np.argsort(face, kind="stable")
+    first = np.searchsorted(face[by_face], np.arange(face_count + 1))
+    return lambda f: by_face[first[f]:first[f + 1]]
+
+
 def _searched(progress):
-    """progress("patches", done, total) for a search, at most every REPORT_SECONDS."""
+    """searched(done, total), a face_pairs search's progress, as progress("patches", …)
+    at most every REPORT_SECONDS (and at the end)."""
     if progress is None:
         return None
-    ticks = {}
+    ticks = []
 
     def searched(done: int, total: int) -> None:
-        tick = ticks.setdefault(total, _ticks(progress, total))
-        tick(done, last=done >= total)
+        if not ticks:
+            ticks.append(_ticks(progress, total))
+        ticks[0](done, last=done >= total)
 
     return searched
 
