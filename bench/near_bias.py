@@ -137,28 +137,9 @@ def cycles_corners(blend: Path, args) -> dict[str, np.ndarray]:
     if cached.exists():
         return dict(np.load(cached))
     bpy.ops.wm.open_mainfile(filepath=str(blend), load_ui=False)
-    scene = bpy.context.scene
-    cr.configure_reference(scene, samples=args.samples, seed=1)
-    scene.render.threads_mode, scene.render.threads = "FIXED", 2
-    objects = [o for o in scene.objects if o.type == "MESH"]
-    for obj in objects:
-        attributes = obj.data.color_attributes
-        attributes.active_color = attributes.new("Cycles Bake", "FLOAT_COLOR", "CORNER")
-        obj.select_set(True)
-    bpy.context.view_layer.objects.active = objects[0]
-    scene.render.bake.target = "VERTEX_COLORS"
-    done = bpy.ops.object.bake(type="DIFFUSE", pass_filter={"DIRECT", "INDIRECT", "COLOR"}, target="VERTEX_COLORS")
-    assert done == {"FINISHED"}, done
-    colours = {o.name: corner_colours(o, "Cycles Bake") for o in objects}
+    colours = cr.vertex_bake(bpy.context.scene, args.samples, 1, {"DIRECT", "INDIRECT", "COLOR"}, threads=2)
     np.savez(cached, **colours)
     return colours
-
-
-def corner_colours(obj, name) -> np.ndarray:
-    data = obj.data.color_attributes[name].data
-    rgba = np.empty(len(data) * 4, np.float32)
-    data.foreach_get("color", rgba)
-    return rgba.reshape(-1, 4)[:, :3].astype(np.float64)
 
 
 def goral_corners(blend: Path, args) -> dict[str, np.ndarray]:
@@ -170,7 +151,7 @@ def goral_corners(blend: Path, args) -> dict[str, np.ndarray]:
     if done.returncode:
         sys.exit(done.stderr)
     bpy.ops.wm.open_mainfile(filepath=str(baked), load_ui=False)
-    return {o.name: corner_colours(o, "Goral") for o in bpy.context.scene.objects if o.type == "MESH"}
+    return {o.name: cr.corner_colours(o, "Goral") for o in bpy.context.scene.objects if o.type == "MESH"}
 
 
 def build(args) -> tuple[bpy.types.Scene, str, bool]:

@@ -131,6 +131,35 @@ def configure_reference(scene: bpy.types.Scene, samples: int = 64, resolution=No
     return scene
 
 
+def corner_colours(obj: bpy.types.Object, attribute: str) -> np.ndarray:
+    """(corners, 3) float64 RGB of a mesh object's colour attribute."""
+    data = obj.data.color_attributes[attribute].data
+    values = np.empty(len(data) * 4, np.float32)
+    data.foreach_get("color", values)
+    return values.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def vertex_bake(scene: bpy.types.Scene, samples: int, seed: int, pass_filter: set[str],
+                threads: int | None = None) -> dict[str, np.ndarray]:
+    """Cycles' own DIFFUSE bake of ``pass_filter`` to a new ``Cycles Bake`` corner attribute on
+    every mesh of ``scene`` at once, set up as ``configure_reference`` does: {name: (c, 3)}.
+    DIRECT + INDIRECT is light without colour (E/π), with COLOR the outgoing diffuse radiance."""
+    configure_reference(scene, samples=samples, seed=seed)
+    if threads is not None:
+        scene.render.threads_mode, scene.render.threads = "FIXED", threads
+    scene.render.bake.target = "VERTEX_COLORS"
+    meshes = [o for o in scene.objects if o.type == "MESH"]
+    for obj in meshes:
+        attributes = obj.data.color_attributes
+        attributes.active_color = attributes.new("Cycles Bake", "FLOAT_COLOR", "CORNER")
+        obj.select_set(True)
+    bpy.context.view_layer.objects.active = meshes[0]
+    done = bpy.ops.object.bake(type="DIFFUSE", pass_filter=set(pass_filter), target="VERTEX_COLORS")
+    if done != {"FINISHED"}:
+        raise RuntimeError(f"Cycles' vertex bake returned {done}")
+    return {obj.name: corner_colours(obj, "Cycles Bake") for obj in meshes}
+
+
 def _render_layer(scene: bpy.types.Scene, name: str | None) -> bpy.types.ViewLayer:
     if name is not None:
         return scene.view_layers[name]

@@ -106,25 +106,7 @@ def room(path):
 def cycles_bake(path, samples, seed):
     """Cycles' DIFFUSE bake of DIRECT + INDIRECT to every mesh's corners, {name: (c, 3)}."""
     bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
-    scene = bpy.context.scene
-    cr.configure_reference(scene, samples=samples, seed=seed)
-    scene.render.bake.target = "VERTEX_COLORS"
-    meshes = [o for o in scene.objects if o.type == "MESH"]
-    for obj in meshes:
-        attributes = obj.data.color_attributes
-        attributes.active_color = attributes.new("Cycles Bake", "FLOAT_COLOR", "CORNER")
-        obj.select_set(True)
-    bpy.context.view_layer.objects.active = meshes[0]
-    done = bpy.ops.object.bake(type="DIFFUSE", pass_filter={"DIRECT", "INDIRECT"}, target="VERTEX_COLORS")
-    assert done == {"FINISHED"}
-    return {o.name: _read(o, "Cycles Bake") for o in meshes}
-
-
-def _read(obj, attribute):
-    data = obj.data.color_attributes[attribute].data
-    values = np.empty(len(data) * 4, np.float32)
-    data.foreach_get("color", values)
-    return values.reshape(-1, 4)[:, :3].astype(np.float64)
+    return cr.vertex_bake(bpy.context.scene, samples, seed, {"DIRECT", "INDIRECT"})
 
 
 def relative_l1(ours, theirs):
@@ -140,7 +122,7 @@ def test_goral_s_corners_match_cycles_vertex_bake_closer_than_its_own_64_samples
     done = blends.bake(source, "-o", baked, "--quality", "medium", "--no-cache", "--quiet")
     assert done.returncode == 0, done.stderr
     bpy.ops.wm.open_mainfile(filepath=str(baked), load_ui=False)
-    ours = {name: _read(bpy.data.objects[name], "Goral Irradiance") for name in reference}
+    ours = {name: cr.corner_colours(bpy.data.objects[name], "Goral Irradiance") for name in reference}
     corners = sum(len(v) for v in reference.values())
     means = {name: ours[name].sum() / reference[name].sum() - 1 for name in reference}
     goral = relative_l1(ours.values(), reference.values())
