@@ -179,9 +179,10 @@ class DaskRunner:
         durations: list = []
         progressed = time.monotonic()
 
-        def send(index: int, key: str):
+        def send(index: int, key: str, workers=None):
+            placed = {"workers": workers, "allow_other_workers": False} if workers else {}
             future = self.client.submit(function, *arguments[index], key=key, pure=False, retries=2,
-                                        resources=self.resource)
+                                        resources=self.resource, **placed)
             running[future] = index
             submitted[future] = time.monotonic()
             future.add_done_callback(ended.put)
@@ -233,9 +234,12 @@ class DaskRunner:
                     if newly and on_done is not None:
                         on_done(len(filled))
                     # (Not when every job left at once: their waits in line would look late.)
-                    for index in [] if held else self._stragglers(running, submitted, durations, again,
-                                                                  threads, now):
-                        again[index] = send(index, f"{prefix}-{index}-again")
+                    late = [] if held else self._stragglers(running, submitted, durations, again, threads, now)
+                    if late:
+                        elsewhere = self._workers_elsewhere([f.key for f, i in running.items() if i in late])
+                        for index in late:
+                            if elsewhere:
+                                again[index] = send(index, f"{prefix}-{index}-again", elsewhere)
                     if not done or time.monotonic() - looked > WATCH:
                         threads, looked = self._threads(), time.monotonic()
                         lonely_since = self._check_alive(threads, lonely_since)
@@ -256,6 +260,14 @@ class DaskRunner:
         late = max(STRAGGLER_SECONDS, STRAGGLER_FACTOR * statistics.median(durations))
         return sorted({index for future, index in running.items()
                        if index not in again and now - submitted.get(future, now) > late})
+
+    def _workers_elsewhere(self, keys: list) -> list:
+        """The workers of this code that run none of these jobs: a second run on the worker
+        that is slow with the first would only queue behind it."""
+        busy = {address for address, running in self.client.processing().items() if set(running) & set(keys)}
+        workers = self.client.scheduler_info()["workers"]
+        (name,) = self.resource
+        return sorted(a for a, info in workers.items() if a not in busy and name in info.get("resources", {}))
 
     def _drop_workers_running(self, futures: list, stalled: float) -> None:
         """Remove from the farm the workers running these jobs (they answer heartbeats but

@@ -768,20 +768,25 @@ def slow_on_local_0(value):
 
 
 def test_a_job_far_slower_than_its_siblings_is_run_again_elsewhere():
+    """The scheduler's task stream shows it: a job's second run (its key ends "-again")
+    finished on local-1, and the run returned while the first, on local-0, still slept."""
     import cloudpickle
-
-    from goral.farm.runner import STRAGGLER_SECONDS
+    from distributed import get_task_stream
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     try:
         with LocalFarm(workers=2) as farm, farm_runner(scheduler=farm.address, tls_dir=farm.tls_dir) as run:
             run.client.wait_for_workers(2, timeout=60)
-            started = time.monotonic()
-            assert run(slow_on_local_0, [(i,) for i in range(12)]) == list(range(12))
-            took = time.monotonic() - started
+            names = {address: info["name"] for address, info in run.client.scheduler_info()["workers"].items()}
+            with get_task_stream(run.client) as stream:
+                assert run(slow_on_local_0, [(i,) for i in range(12)]) == list(range(12))
+            finished = {task["key"]: names[task["worker"]] for task in stream.data}
     finally:
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
-    assert took < STRAGGLER_SECONDS + 8, took             # not the 30 s of the slow runs
+    again = {key: worker for key, worker in finished.items() if key.endswith("-again")}
+    assert again and set(again.values()) == {"local-1"}, finished
+    firsts = {key.removesuffix("-again") for key in again}
+    assert not firsts & set(finished), finished           # their first runs had not finished
 
 
 def test_a_worker_slowed_to_a_tenth_or_held_at_its_memory_limit_changes_no_bit(in_process):
