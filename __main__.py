@@ -1,5 +1,10 @@
 """Entry point of ``python -m goral``."""
 
-from .cli import main
+import sys
 
-raise SystemExit(main())
+from .cli import leave, main
+
+code = main()
+if "bpy" in sys.modules:
+    leave(code)
+raise SystemExit(code)

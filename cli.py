@@ -9,6 +9,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import metadata
+from pathlib import Path
 
 from . import __version__
 from .core.errors import FarmError, GoralError
@@ -540,6 +541,31 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_arguments(sub)
         sub.set_defaults(run=command.run)
     return parser
+
+
+def leave(code: int) -> None:
+    """End a process that imported bpy at once, with ``code``, once all is written.
+
+    Blender's own teardown at exit frees every datablock and then Python's objects one by
+    one: 0.6-1 s after a 30k-corner bake, the time of its solve, spent on nothing the
+    user keeps. What that teardown would do that matters is done here: the exit handlers
+    (logging, Dask's), the streams flushed, Blender's session folder removed."""
+    import atexit
+    import os
+    import shutil
+
+    import bpy
+
+    atexit._run_exitfuncs()
+    session = bpy.app.tempdir
+    if session and Path(session).name.startswith("blender_"):
+        shutil.rmtree(session, ignore_errors=True)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a closed or full stream: the code says what happened
+            pass
+    os._exit(code)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

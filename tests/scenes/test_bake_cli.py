@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import bpy
 import numpy as np
+import OpenImageIO as oiio
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # importlib mode: find the helpers
@@ -89,6 +91,23 @@ def test_furnace_matches_the_closed_form(tmp_path, furnace):
     assert np.allclose(colours, expected, rtol=1e-2)
     lighting = blends.corner_colours(tmp_path / "furnace_box_baked.blend", "Furnace", "Goral Irradiance")
     assert np.allclose(lighting * 0.5 + 1.0, expected, rtol=1e-2)  # ρ·H/π + L_e
+
+
+def test_a_bake_leaves_its_outputs_whole_and_no_blender_session_folder(tmp_path, furnace):
+    """``python -m goral`` ends without Blender's teardown (cli.leave): what the teardown
+    would have done that matters, it does itself."""
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    done = subprocess.run([sys.executable, "-m", "goral", "bake", str(furnace), "--patch-size", "0.25",
+                           "--no-cache", "--render", str(tmp_path / "v.png"), "--resolution", "16x16",
+                           "--report", str(tmp_path / "r.json")],
+                          capture_output=True, text=True, env={**os.environ, "TMPDIR": str(scratch)})
+    assert done.returncode == 0, done.stderr
+    assert done.stderr.splitlines()[-1].startswith("time: ")          # the last line reached the pipe
+    assert list(scratch.iterdir()) == []                               # Blender's blender_* folder too
+    assert blends.report(tmp_path / "r.json")["objects"]["Furnace"]["mean_radiance"]
+    assert oiio.ImageBuf(str(tmp_path / "v.png")).spec().width == 16
+    assert np.allclose(blends.corner_colours(tmp_path / "furnace_box_baked.blend", "Furnace"), 2.0, rtol=1e-2)
 
 
 def test_a_lone_emissive_plane_reports_its_strength(tmp_path):
