@@ -27,12 +27,16 @@ from .lighting import _points_on_polygon, _weighted_visibility
 from .sampling import job_rng, shuffled_strata
 
 # Patches integrated exactly at most; each costs every node a contour integral and
-# SHADOW_RAYS shadow rays. In bench/blotches.py's 3 m box (10 mm gap) 32 were chosen and
-# the gain beyond the first 20 was small; 16 left the block error at 2.6 %, 64 at 1.9 %.
-MOST = 64
+# SHADOW_RAYS shadow rays. bench/blotches.py's boxes choose 30-130 (docs/benchmarks.md).
+MOST = 256
 # A patch is chosen only if its share of the gather's variance is at least this: a scene
 # whose light is spread evenly (a furnace, a sky-lit room) chooses none and pays nothing.
-LEAST_SHARE = 0.002
+LEAST_SHARE = 0.0002
+# ... and only if it is this many times brighter than the mean exitance the gather's rays
+# find: a small, very bright surface (the ceiling round a lamp's edge: 15-80× in the
+# blotch boxes). The hot spots of a lamp-lit room (4-6×) are found as well by the rays,
+# and taking 16-256 of them out raised the 33k-corner room's error from 0.82 to 0.87-0.95 %.
+BRIGHTER = 8.0
 # Shadow rays from each node to each chosen patch: 4 and 16 left the same block error in
 # bench/blotches.py (most nodes see a chosen patch whole or not at all).
 SHADOW_RAYS = 4
@@ -101,8 +105,8 @@ def column_sums(block, columns: int) -> np.ndarray:
     return np.bincount(rows.indices, rows.values.astype(np.float64), minlength=columns)
 
 
-def chosen(landing: np.ndarray, exitance: np.ndarray, most: int = MOST, least_share: float = LEAST_SHARE
-           ) -> np.ndarray:
+def chosen(landing: np.ndarray, exitance: np.ndarray, most: int = MOST, least_share: float = LEAST_SHARE,
+           brighter: float | None = None) -> np.ndarray:
     """The patches whose exact integration takes the most variance out of the gather, (k,)
     int64, in order.
 
@@ -114,16 +118,18 @@ def chosen(landing: np.ndarray, exitance: np.ndarray, most: int = MOST, least_sh
     went ±6 %). Summed over nodes, Σ_i F_ij is ``landing`` (p,), what the gather's own
     rays found (a patch no node sees, like the ceiling right above a lamp, gains nothing),
     E[X] the landing-weighted mean exitance, each patch's brightest band of ``exitance``
-    (p, 3). A patch is chosen if its gain is at least ``least_share`` of Σ F·B².
+    (p, 3). A patch is chosen if its gain is at least ``least_share`` of Σ F·B², and if it
+    is ``brighter`` (BRIGHTER if None) times E[X] at least.
     """
+    brighter = BRIGHTER if brighter is None else brighter
     brightest = np.max(np.maximum(exitance, 0.0), axis=1)
     seen = landing.sum()
     if not seen > 0:
         return np.zeros(0, np.int64)
     mean = float(landing @ brightest) / seen
-    gain = landing * brightest * (brightest - 2 * mean)
+    gain = np.where(brightest >= brighter * mean, landing * brightest * (brightest - 2 * mean), 0.0)
     order = np.argsort(-gain, kind="stable")[:most]
-    order = order[gain[order] >= least_share * float(landing @ brightest ** 2)]
+    order = order[(gain[order] > 0) & (gain[order] >= least_share * float(landing @ brightest ** 2))]
     return np.sort(order).astype(np.int64)
 
 

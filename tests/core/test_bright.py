@@ -143,6 +143,15 @@ def test_choosing_gains_only_where_a_patch_outshines_what_is_gathered():
     assert bright.chosen(landing, exitance).tolist() == [3]
     assert bright.chosen(landing, exitance, most=0).tolist() == []
     assert bright.chosen(np.zeros(4), exitance).tolist() == []       # nothing seen: nothing gained
+    # A lamp's hot spot a few times the mean is left to the rays (a room's, 4-6×, raised
+    # its error when integrated), however much of the variance it holds.
+    spot = np.array([[1.0] * 3, [1.0] * 3, [1.5] * 3, [5.0] * 3])
+    mean = landing @ spot[:, 0] / landing.sum()
+    assert bright.chosen(landing, spot).tolist() == [] and 5.0 < bright.BRIGHTER * mean
+    assert bright.chosen(landing, spot, brighter=2.0).tolist() == [3]
+    # A patch no ray found gains nothing, and is not chosen for a tie at zero.
+    unseen = np.array([0.5, 0.5, 0.0, 0.0])
+    assert bright.chosen(unseen, np.array([[0.0] * 3, [0.0] * 3, [2.0] * 3, [2.0] * 3])).tolist() == []
 
 
 def test_a_re_solve_keeps_the_rows_and_gives_a_fresh_bakes_bits():
@@ -180,11 +189,14 @@ def sphere_of_quads(cuts: int = 4) -> Scene:
     return Scene.from_polygons(polygons, rho=(0.6, 0.5, 0.4), two_sided=True, sky=np.ones(3))
 
 
-def test_a_convex_shape_of_warped_quads_under_the_sky_shows_rho_times_the_sky():
-    """Outside, every node sees only sky: L = ρ·L_sky. Inside is dark, so the outside
-    patches are far brighter than what the gather finds on average and are chosen; a node
-    on a warped quad sits off the quad's mean plane and must not see the quad itself (it
-    saw it fill its hemisphere: 1.4-1.6× the sky's light)."""
+def test_a_convex_shape_of_warped_quads_under_the_sky_shows_rho_times_the_sky(monkeypatch):
+    """Outside, every node sees only sky: L = ρ·L_sky. The outside patches are integrated
+    exactly at every node (chosen here by hand: no node's rays land on them, so the gather
+    gains nothing from them and would choose none); a node on a warped quad sits off the
+    quad's mean plane and must not see the quad itself (it saw it fill its hemisphere:
+    1.4-1.6× the sky's light)."""
+    outside = lambda landing, exitance, most: np.flatnonzero(np.max(exitance, axis=1) > 0)   # noqa: E731
+    monkeypatch.setattr(bright, "chosen", outside)
     result = bake(sphere_of_quads(), BakeSettings(patch_size=1.0, method="sparse", gather_rays=64))
     assert len(result.bright.columns) > 0 and np.all(result.patches.side[result.bright.columns] > 0)
     assert np.allclose(result.corner_radiance, [0.6, 0.5, 0.4], rtol=1e-3)
