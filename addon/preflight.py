@@ -145,8 +145,7 @@ class Terms:
         SECONDS_PER_FACE, 1 / RAYS_PER_CORE_SECOND, SECONDS_PER_PATCH_OBJECT and
         CYCLES_SECONDS_PER_OBJECT."""
         passes = 1 + preset["refine"]
-        # Every pass casts its rows' rays; only the last gathers (core/bake.py).
-        rays = (RAYS_PER_PASS * self.patches * (preset["rays"] * passes + preset["gather"])
+        rays = (RAYS_PER_PASS * self.patches * (preset["rays"] + preset["gather"]) * passes
                 + SHADOW_RAYS_PER_LIGHT * self.patches * max(self.lights, 1) * passes)
         return [1.0, self.patches, self.faces, rays / max(cores, 1), self.patches * self.objects,
                 self.cycles_objects]

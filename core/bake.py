@@ -182,7 +182,6 @@ class Bake:
     backlit : (k,) int64 ids of the objects lit on the backs of their faces, whose corners
         show the back side (``shading.backlit_objects``)
     bright : the gather's brightest patches and their exact rows (None without a gather)
-    landed : (n, 3) irradiance of the lights' specular share where its lobes send it
     warnings : one-line messages for the user (a discarded cache file, say)
     """
 
@@ -215,7 +214,6 @@ class Bake:
     backlit: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     passes: list = field(default_factory=list)
     bright: bright.BrightLight | None = None
-    landed: np.ndarray | None = None
 
     @property
     def shown(self) -> np.ndarray:
@@ -392,16 +390,12 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
     else:
         patches = subdivide(checked, settings.patch_size, settings.memory_budget, progress)
         initial = len(patches)
-    # A pass that will be refined is not gathered: where its light varies shows as well in
-    # the direct light at its nodes and its patches' bounce averaged there (bench/blotches.py
-    # and the 33k-corner room, docs/benchmarks.md), and its gather would be thrown away.
-    passes = 0 if kept else settings.refine_passes
     result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
-                            time.perf_counter() - clock, preview, gathered=passes == 0)
+                            time.perf_counter() - clock, preview)
     budget = settings.element_budget or 4 * initial
     result.passes = [dict(result.seconds)]
     refining = 0.0                            # choosing the elements to refine, every pass
-    for round_ in range(1, passes + 1):
+    for _ in range(0 if kept else settings.refine_passes):
         clock = time.perf_counter()
         finer = adaptive.refine(checked, result.patches, result.node_irradiance, settings.refine_threshold,
                                 settings.patch_size / 8, budget)
@@ -410,7 +404,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
             break
         earlier = result
         result = _bake_elements(scene, checked, finer, settings, run, progress, cache, announce, None, 0.0,
-                                preview, gathered=round_ == passes)
+                                preview)
         earlier.matrix.release()
         if earlier.bright is not None:
             earlier.bright.release()
@@ -418,10 +412,6 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         result.seconds = {k: result.seconds[k] + earlier.seconds.get(k, 0.0) for k in result.seconds}
         result.rays += earlier.rays
         result.warnings = earlier.warnings + result.warnings
-    if result.gather is None and settings.gather_rays > 0:      # refinement stopped before the last pass
-        gathered = _final_gather(result, run, progress, cache)
-        gathered.passes[-1]["gather"] += gathered.seconds["gather"] - result.seconds["gather"]
-        result = gathered
     result.seconds["refine"] = refining
     result.elements = {"initial": initial, "final": len(result.patches)}
     skipped = checked.skipped_warning()
@@ -434,9 +424,8 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
 def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settings: BakeSettings, run: JobRunner,
                    progress: Progress | None, cache: FormFactorCache | None,
                    announce: Callable[[str], None] | None, reuse: Bake | None, subdivided: float,
-                   preview: Callable[[str, np.ndarray], None] | None = None, gathered: bool = True) -> Bake:
-    """The bake of one set of elements: transport, direct light, solve and display; the
-    display by the final gather if ``gathered``, else the patches' values averaged."""
+                   preview: Callable[[str, np.ndarray], None] | None = None) -> Bake:
+    """The bake of one set of elements: transport, direct light, solve and display."""
     seconds = {}
     warnings: list[str] = []
     clock = time.perf_counter()
@@ -502,84 +491,48 @@ def _bake_elements(scene: Scene, checked: CheckedScene, patches: Patches, settin
 
     # What reaches others through the form factors: all of B, less the emission of faces
     # that are integrated exactly as lights.
+    exact_own = own if faces is not None else 0.0
     irradiance = direct + sent.landed + matrix.product(solution.radiosity - (own if transported else 0.0))
     if preview is not None:
         preview("solved", _corner_preview(patches, irradiance))
-    # B/π, but with what layers reflect left out of what is shown (the same for Lambert).
-    node_radiance = shading.node_values(patches, _shown_radiance(patches, irradiance))
-    node_irradiance = shading.node_values(patches, irradiance / np.pi)
     clock = time.perf_counter()
-    if not gathered and settings.gather_rays > 0:   # for the refinement, the direct light exact at nodes
-        before = geometry.tracer.all_rays
-        # (The light of emitters the nodes integrate exactly is left out of the bounce.)
-        bounced = irradiance - direct - (matrix.product(own) if faces is not None and not transported else 0.0)
-        node_irradiance = (_node_direct_estimate(geometry, scene, exact_faces, settings, run)
-                           + shading.node_values(patches, bounced)) / np.pi
-        rays += geometry.tracer.all_rays - before
+    found = node_direct = node_lamp_direct = lit = None
+    gather_status = "off"
+    if settings.gather_rays > 0:
+        if same and reuse.gather is not None and reuse.gather.rays == settings.gather_rays:
+            found, gather_status = reuse.gather, "reused"
+        else:
+            found, gather_status = cached_gather(geometry, settings, cache, run, progress, warnings)
+        if same_lights and found is reuse.gather and reuse.node_direct is not None:
+            node_direct, node_lamp_direct = reuse.node_direct, reuse.node_lamp_direct
+        else:
+            before = geometry.tracer.all_rays
+            node_lamp_direct, node_direct = _node_direct(geometry, scene, exact_faces, found, settings, run)
+            rays += geometry.tracer.all_rays - before
+        exitance = solution.radiosity - exact_own
+        earlier = (reuse.bright if same and found is reuse.gather and reuse.bright is not None
+                   and reuse.settings.bright_patches == settings.bright_patches else None)
+        lit = bright.bright_light(geometry, found, exitance, settings.form_factors.seed, run,
+                                  settings.bright_patches, earlier)
+        rays += 0 if lit is earlier else lit.rays_cast
+        node_irradiance = (gather.irradiance(found, node_direct, lit.sampled(exitance), scene.sky)
+                           + lit.product(exitance, len(found.frames))
+                           + shading.node_values(patches, sent.landed)) / np.pi
+        rays += found.rays_cast if gather_status != "reused" else 0
+        node_radiance = (shading.node_values(patches, patches.shown()) * node_irradiance
+                         + shading.node_values(patches, patches.emission))
+    else:
+        # B/π, but with what layers reflect left out of what is shown (the same for Lambert).
+        node_radiance = shading.node_values(patches, _shown_radiance(patches, irradiance))
+        node_irradiance = shading.node_values(patches, irradiance / np.pi)
+    seconds["gather"] = time.perf_counter() - clock
     backlit = shading.backlit_objects(patches, scene.object_id, irradiance)
     back = shading.corners_of_objects(scene.face_starts, scene.object_id, backlit)
-    seconds["gather"] = time.perf_counter() - clock
-    solved = Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
-                  node_radiance, node_irradiance, shading.corner_values(patches, node_radiance, back),
-                  shading.corner_values(patches, node_irradiance, back), seconds, rays, cache_status, warnings,
-                  plan.method, None, key, settings, lights_key, backlit=backlit, landed=sent.landed)
-    if not gathered or settings.gather_rays == 0:
-        return solved
-    return _final_gather(solved, run, progress, cache, reuse)
-
-
-def _final_gather(solved: Bake, run: JobRunner = run_here, progress: Progress | None = None,
-                 cache: FormFactorCache | None = None, reuse: Bake | None = None) -> Bake:
-    """The bake with its nodes' light from the final gather: exact direct light at each node
-    and one bounce gathered by rays, in place of the patches' values averaged."""
-    clock = time.perf_counter()
-    scene, patches, geometry, settings = solved.checked.scene, solved.patches, solved.geometry, solved.settings
-    warnings, rays = list(solved.warnings), solved.rays
-    faces = lighting.face_emitters(solved.checked)
-    exact_faces = faces if faces is not None else AreaEmitters.none()
-    own = np.pi * patches.emission
-    same = reuse is not None and reuse.key == solved.key and reuse.settings.reciprocity == settings.reciprocity
-    same_lights = same and reuse.lights_key == solved.lights_key
-    if same and reuse.gather is not None and reuse.gather.rays == settings.gather_rays:
-        found, gather_status = reuse.gather, "reused"
-    else:
-        found, gather_status = cached_gather(geometry, settings, cache, run, progress, warnings)
-    if same_lights and found is reuse.gather and reuse.node_direct is not None:
-        node_direct, node_lamp_direct = reuse.node_direct, reuse.node_lamp_direct
-    else:
-        before = geometry.tracer.all_rays
-        node_lamp_direct, node_direct = _node_direct(geometry, scene, exact_faces, found, settings, run)
-        rays += geometry.tracer.all_rays - before
-    # What the nodes gather through their rays: all of B, less the emission of faces
-    # integrated exactly as lights.
-    exitance = solved.solution.radiosity - (own if faces is not None else 0.0)
-    earlier = (reuse.bright if same and found is reuse.gather and reuse.bright is not None
-               and reuse.settings.bright_patches == settings.bright_patches else None)
-    lit = bright.bright_light(geometry, found, exitance, settings.form_factors.seed, run,
-                              settings.bright_patches, earlier)
-    rays += 0 if lit is earlier else lit.rays_cast
-    node_irradiance = (gather.irradiance(found, node_direct, lit.sampled(exitance), scene.sky)
-                       + lit.product(exitance, len(found.frames))
-                       + shading.node_values(patches, solved.landed)) / np.pi
-    rays += found.rays_cast if gather_status != "reused" else 0
-    node_radiance = (shading.node_values(patches, patches.shown()) * node_irradiance
-                     + shading.node_values(patches, patches.emission))
-    back = shading.corners_of_objects(scene.face_starts, scene.object_id, solved.backlit)
-    seconds = {**solved.seconds, "gather": solved.seconds.get("gather", 0.0) + time.perf_counter() - clock}
-    return replace(solved, node_radiance=node_radiance, node_irradiance=node_irradiance,
-                   corner_radiance=shading.corner_values(patches, node_radiance, back),
-                   corner_irradiance=shading.corner_values(patches, node_irradiance, back),
-                   seconds=seconds, rays=rays, warnings=warnings, gather=found, node_direct=node_direct,
-                   node_lamp_direct=node_lamp_direct, gather_cache_status=gather_status, bright=lit)
-
-
-def _node_direct_estimate(geometry, scene, exact_faces, settings: BakeSettings, run) -> np.ndarray:
-    """Direct irradiance at the nodes' own points, (q, 3), without a gather: what a pass
-    that will be refined shows at its nodes, with the bounce of its patches averaged."""
-    frames = gather.node_frames(geometry.patches)
-    at_nodes = gather.GatherMap(frames, None, frames.points, np.zeros(len(frames), np.float32),
-                                settings.gather_rays)
-    return _node_direct(geometry, scene, exact_faces, at_nodes, settings, run)[1]
+    return Bake(checked, patches, geometry, matrix, escape, direct, emitted, solution, irradiance,
+                node_radiance, node_irradiance, shading.corner_values(patches, node_radiance, back),
+                shading.corner_values(patches, node_irradiance, back), seconds, rays, cache_status, warnings,
+                plan.method, found, key, settings, lights_key, node_direct, node_lamp_direct, gather_status,
+                backlit=backlit, bright=lit)
 
 
 def _node_direct(geometry, scene, exact_faces, found, settings: BakeSettings, run) -> tuple:

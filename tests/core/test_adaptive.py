@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from goral.core import adaptive, gather
+from goral.core import adaptive
 from goral.core.bake import BakeSettings, bake
 from goral.core.formfactors import FormFactorSettings
 from goral.core.patches import subdivide
@@ -26,16 +26,9 @@ def test_a_split_keeps_every_face_whole_and_quarters_its_patches():
     assert np.all(finer.areas > 0)
 
 
-def test_an_evenly_lit_furnace_refines_nothing_and_is_gathered_as_without_refinement():
-    """The first pass, made to be refined, is not gathered; refinement stopping there
-    gathers it: the very bits of a bake with no refinement at all."""
-    settings = dataclasses.replace(SETTINGS, patch_size=0.25)
-    result = bake(furnace_box(), dataclasses.replace(settings, refine_passes=2))
+def test_an_evenly_lit_furnace_refines_nothing():
+    result = bake(furnace_box(), dataclasses.replace(SETTINGS, patch_size=0.25, refine_passes=2))
     assert result.elements == {"initial": len(result.patches), "final": len(result.patches)}
-    plain = bake(furnace_box(), settings)
-    assert result.gather is not None and result.gather_cache_status == plain.gather_cache_status
-    assert np.array_equal(result.corner_radiance, plain.corner_radiance)
-    assert np.array_equal(result.corner_irradiance, plain.corner_irradiance)
 
 
 def shadowed_floor() -> Scene:
@@ -46,19 +39,10 @@ def shadowed_floor() -> Scene:
     return Scene.from_polygons([floor, plate], rho=(0.5,) * 3, two_sided=False, lamps=lamp)
 
 
-def test_elements_refine_along_the_shadow_edge_and_stay_within_the_budget(monkeypatch):
+def test_elements_refine_along_the_shadow_edge_and_stay_within_the_budget():
     settings = dataclasses.replace(SETTINGS, patch_size=0.5, refine_passes=2, element_budget=200)
     coarse = bake(shadowed_floor(), dataclasses.replace(settings, refine_passes=0))
-    real, gathers = gather.gather_matrix, []
-
-    def counted(geometry, frames, *rest, **named):
-        gathers.append(len(frames))
-        return real(geometry, frames, *rest, **named)
-
-    monkeypatch.setattr(gather, "gather_matrix", counted)
     fine = bake(shadowed_floor(), settings)
-    # each pass but the last is refined, not gathered: its gather would be thrown away
-    assert len(fine.passes) == 3 and gathers == [len(fine.patches.node_positions)]
     assert fine.elements["initial"] == len(coarse.patches) < fine.elements["final"] <= 200
     # the shadow of the plate on the floor is a square of half-side 0.6 m: the smallest
     # elements sit on its edge, the patches far from it stay whole
