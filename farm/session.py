@@ -334,8 +334,6 @@ class OnDemandFarm:
     def _for(self, function, jobs):
         """The farm for heavy stages big enough to pay for it, and for jobs whose inputs
         it holds; this process for the rest."""
-        from distributed import Future
-
         from ..core.bake import run_here
 
         heavy = getattr(function, "__name__", "") in HEAVY_JOBS
@@ -346,5 +344,7 @@ class OnDemandFarm:
             self.start(getattr(function, "__name__", ""))
         if self._runner is None:
             return run_here
+        from distributed import Future      # here: importing Dask costs a bake that needs no farm 0.3 s
+
         held = any(isinstance(value, Future) for job in jobs for value in job)
         return self._runner if self.always or heavy or held else run_here
