@@ -106,7 +106,7 @@ def column_sums(block, columns: int) -> np.ndarray:
 
 
 def chosen(landing: np.ndarray, exitance: np.ndarray, most: int = MOST, least_share: float = LEAST_SHARE,
-           brighter: float | None = None) -> np.ndarray:
+           brighter: float = BRIGHTER) -> np.ndarray:
     """The patches whose exact integration takes the most variance out of the gather, (k,)
     int64, in order.
 
@@ -119,9 +119,8 @@ def chosen(landing: np.ndarray, exitance: np.ndarray, most: int = MOST, least_sh
     rays found (a patch no node sees, like the ceiling right above a lamp, gains nothing),
     E[X] the landing-weighted mean exitance, each patch's brightest band of ``exitance``
     (p, 3). A patch is chosen if its gain is at least ``least_share`` of Σ F·B², and if it
-    is ``brighter`` (BRIGHTER if None) times E[X] at least.
+    is ``brighter`` times E[X] at least.
     """
-    brighter = BRIGHTER if brighter is None else brighter
     brightest = np.max(np.maximum(exitance, 0.0), axis=1)
     seen = landing.sum()
     if not seen > 0:

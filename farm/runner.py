@@ -237,9 +237,8 @@ class DaskRunner:
                     late = [] if held else self._stragglers(running, submitted, durations, again, threads, now)
                     if late:
                         elsewhere = self._workers_elsewhere([f.key for f, i in running.items() if i in late])
-                        for index in late:
-                            if elsewhere:
-                                again[index] = send(index, f"{prefix}-{index}-again", elsewhere)
+                        for index in late if elsewhere else []:    # none free: looked for again next round
+                            again[index] = send(index, f"{prefix}-{index}-again", elsewhere)
                     if not done or time.monotonic() - looked > WATCH:
                         threads, looked = self._threads(), time.monotonic()
                         lonely_since = self._check_alive(threads, lonely_since)
@@ -264,7 +263,8 @@ class DaskRunner:
     def _workers_elsewhere(self, keys: list) -> list:
         """The workers of this code that run none of these jobs: a second run on the worker
         that is slow with the first would only queue behind it."""
-        busy = {address for address, running in self.client.processing().items() if set(running) & set(keys)}
+        keys = set(keys)
+        busy = {address for address, running in self.client.processing().items() if keys.intersection(running)}
         workers = self.client.scheduler_info()["workers"]
         (name,) = self.resource
         return sorted(a for a, info in workers.items() if a not in busy and name in info.get("resources", {}))
