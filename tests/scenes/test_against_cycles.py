@@ -425,9 +425,9 @@ def against_diffuse_part(tmp_path, sample: str, samples: int, cache):
     return diffuse_means(tmp_path, source, samples, cache)
 
 
-def diffuse_means(tmp_path, source: Path, samples: int, cache):
-    """``against_diffuse_part`` for any .blend."""
-    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium"], cache)
+def diffuse_means(tmp_path, source: Path, samples: int, cache, flags=()):
+    """``against_diffuse_part`` for any .blend (``flags`` added to the bake's)."""
+    _, goral, _ = bake_and_render(tmp_path, source, (96, 72), ["--quality", "medium", *flags], cache)
     bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False)
     scene = cr.configure_reference(bpy.context.scene, samples=samples, resolution=(96, 72), glossy_bounces=64)
     passes = cr.diffuse_part(scene)
@@ -597,17 +597,17 @@ def test_a_living_room_made_with_operators_matches_the_diffuse_part_of_cycles(tm
     lamp(scene, "SPOT", 80.0, (-2.0, -1.6, 2.2), (-0.8, -0.4, 0.9), spot_size=math.radians(60))
     blends.world(scene)
     blends.aim(blends.camera(scene, location=(2.3, -1.8, 1.5)), (-0.5, 0.6, 0.6)).data.lens = 18.0
-    _, _, rows = diffuse_means(tmp_path, blends.save(tmp_path / "living_room.blend"), 512, cache)
+    # The rug's colour grid (letters, lines) seen at a grazing angle puts hundreds of texels
+    # in each of its ~115 pixels: at medium's 2 × 2 samples a pixel their mean over the rug
+    # came out 6–9 % off in green, the same way in every run (the camera's samples are
+    # seeded), which once hid a +5 % error of its light (the table legs' shadows blurred
+    # across patches, which per-sample emitters mend). At 8 × 8 (1.3 s more) the rug measured
+    # +1.2 / +1.8 / +0.8 % (+5.9 % green with the emitters' light interpolated).
+    _, _, rows = diffuse_means(tmp_path, blends.save(tmp_path / "living_room.blend"), 512, cache, ["--aa", "8"])
     print(f"\nliving room\n{table(rows)}")
     assert {"Room", "Rug", "Table", "Ball"} <= {row[0] for row in rows}
-    # The rug's mean moves with the realisation of the rays: the operators build the same
-    # geometry with its faces in another order from run to run (the exported corner lists
-    # differ, the vertices do not), and its green band then measured −3.65 … −0.23 % in
-    # seven runs of the same code (the other objects stay within ±1 %). Its bound is that
-    # spread past the rest's 3 %.
-    bounds = {"Rug": 0.05}
     for name, theirs, mine, _ in rows:
-        assert relative_error(mine, theirs).max() < bounds.get(name, 0.03), f"{name}\n{table(rows)}"
+        assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
 
 
 # A glossy floor of black base (default Principled, roughness 0.5) under a spot that lights

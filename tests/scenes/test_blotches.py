@@ -51,7 +51,10 @@ def evened_block_error(image: np.ndarray, reference: dict) -> float:
 LIMIT = 0.016
 
 
-@pytest.mark.parametrize("scale, gap", [(3.0, 0.01)])
+# Without and with the emitters' direct light per pixel sample at medium (as at high):
+# 3 m box 1.17 → 1.01 %, 0.3 m box 1.69 → 1.38 %. The 30 m box is left to
+# bench/blotches.py: Cycles' own render of it is noisy (1.3 % on blocks at 2048 samples).
+@pytest.mark.parametrize("scale, gap", [(3.0, 0.01), (0.3, 0.01)])
 def test_a_lamp_just_under_the_ceiling_leaves_no_blotches_on_the_walls(tmp_path, scale, gap):
     # The ceiling round the lamp is lit nearly as brightly as the lamp and passes that on;
     # found by the gather's rays alone it left blotches a few patches wide on every wall
