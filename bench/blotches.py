@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python -P bench/blotches.py [--scales 0.3 3 30] [--gaps-mm 0.1 10 20]
-        [--resolution 128] [--reference-samples 2048] [--quality medium]
+        [--resolution 128] [--reference-samples 2048] [--reference-seeds 1 2] [--quality medium]
         [--goral-args="--gather-rays 1024"] [--out out/bench/blotches] [--references DIR]
         [--measure-only]
 
@@ -15,7 +15,9 @@ passes its light on through a few rays, where blotches come from.
 
 Cycles renders the reference (``tests/scenes/cycles_reference.py``, seed 1, 64 diffuse
 bounces) once per scene and resolution; it is kept in ``--out`` (or ``--references``) and
-reused, so a run of other code or settings against the same references takes minutes. Goral bakes
+reused, so a run of other code or settings against the same references takes minutes. With
+two ``--reference-seeds`` the reference is their mean, and its own noise (half the two
+renders' difference) is taken out of each error in quadrature: the figures in brackets. Goral bakes
 with ``python -m goral bake --quality Q --render`` (``bench/cycles_compare.py``'s
 ``bake_goral``). The errors are ``bench/cycles_compare.py``'s: relative L1 per pixel and
 on 8×8-pixel block means over the pixels that see lit geometry (the lamp and its 3×3
@@ -73,20 +75,9 @@ def run_scene(scale: float, gap_mm: float, args, out: Path) -> dict:
     source = folder / "scene.blend"
     bpy.context.preferences.filepaths.save_version = 0
     bpy.ops.wm.save_as_mainfile(filepath=str(source), compress=True)
-    reference_path = (args.references or out) / name / f"cycles_{args.reference_samples}.npz"
-    reference_path.parent.mkdir(parents=True, exist_ok=True)
-    if reference_path.exists():
-        stored = np.load(reference_path, allow_pickle=True)
-        reference = {"radiance": stored["radiance"], "object_index": stored["object_index"],
-                     "names": stored["names"].item()}
-        reference_seconds = float(stored["seconds"])
-    else:
-        passes, reference_seconds = cc.render_cycles(bpy.context.scene, args.reference_samples, 1,
-                                                     (args.resolution,) * 2, cc.cr.DEFAULT_BOUNCES,
-                                                     args.threads, folder / "cycles_reference.exr")
-        reference = {k: passes[k] for k in ("radiance", "object_index", "names")}
-        np.savez_compressed(reference_path, radiance=reference["radiance"], object_index=reference["object_index"],
-                            names=np.array(reference["names"], dtype=object), seconds=reference_seconds)
+    renders = [_reference(args, out / name, folder, seed) for seed in args.reference_seeds]
+    reference = dict(renders[0], radiance=np.mean([r["radiance"] for r in renders], axis=0))
+    reference_seconds = sum(r["seconds"] for r in renders)
     mask = cc.lit_mask(reference, ["Lamp"])
     if args.measure_only:                      # the bake of an earlier run, measured again
         report = json.loads((folder / f"goral_{args.quality}_report.json").read_text())
@@ -102,14 +93,37 @@ def run_scene(scale: float, gap_mm: float, args, out: Path) -> dict:
         row["failure"] = baked.get("failure")
         return row
     row.update(cc.errors(image, reference["radiance"], mask, 8))
+    if len(renders) == 2:
+        # The two seeds' difference is √2 × one render's noise; their mean, the reference,
+        # carries half the difference. Taken out in quadrature, what is left is Goral's.
+        pair = cc.errors(renders[0]["radiance"], renders[1]["radiance"], mask, 8)
+        row["reference_noise"] = {kind: value / 2 for kind, value in pair.items()}
+        row["net"] = {kind: float(np.sqrt(max(row[kind] ** 2 - (value / 2) ** 2, 0.0))) for kind, value in pair.items()}
     row["objects"] = object_errors(image, reference)
     row["block_shape"] = cc.errors(evened(image, reference), reference["radiance"], mask, 8)["block"]
     row["worst_object"] = max(row["objects"].values(), key=abs)
     return row
 
 
+def _reference(args, stored_in: Path, folder: Path, seed: int) -> dict:
+    """Cycles' render of the scene open now at ``seed``: from ``--references`` if there, else rendered and kept."""
+    suffix = "" if seed == 1 else f"_seed{seed}"          # seed 1's name is the one earlier runs kept
+    path = (args.references or stored_in.parent) / stored_in.name / f"cycles_{args.reference_samples}{suffix}.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        stored = np.load(path, allow_pickle=True)
+        return {"radiance": stored["radiance"], "object_index": stored["object_index"],
+                "names": stored["names"].item(), "seconds": float(stored["seconds"])}
+    passes, seconds = cc.render_cycles(bpy.context.scene, args.reference_samples, seed, (args.resolution,) * 2,
+                                       cc.cr.DEFAULT_BOUNCES, args.threads, folder / f"cycles_reference{suffix}.exr")
+    np.savez_compressed(path, radiance=passes["radiance"], object_index=passes["object_index"],
+                        names=np.array(passes["names"], dtype=object), seconds=seconds)
+    return {"radiance": passes["radiance"], "object_index": passes["object_index"], "names": passes["names"],
+            "seconds": seconds}
+
+
 def markdown(rows: list[dict]) -> str:
-    lines = ["| scene | patches | seconds | per pixel | 8×8 blocks | blocks, means evened | worst object mean "
+    lines = ["| scene | patches | seconds | per pixel (net) | 8×8 blocks (net) | blocks, means evened | worst object mean "
              "| objects |",
              "|---|---:|---:|---:|---:|---:|---:|---|"]
     for row in rows:
@@ -117,8 +131,10 @@ def markdown(rows: list[dict]) -> str:
             lines.append(f"| {row['scene']} | | {row['wall_seconds']:.1f} | FAILED: {row['failure']} | | | | |")
             continue
         objects = ", ".join(f"{k} {100 * v:+.1f}" for k, v in sorted(row["objects"].items()))
+        net = row.get("net")
+        pixel, block = (f"{100 * row[k]:.2f} %" + (f" ({100 * net[k]:.2f} %)" if net else "") for k in ("pixel", "block"))
         lines.append(f"| {row['scene']} | {row['patches']} | {row['wall_seconds']:.1f} | "
-                     f"{100 * row['pixel']:.2f} % | {100 * row['block']:.2f} % | {100 * row['block_shape']:.2f} % | "
+                     f"{pixel} | {block} | {100 * row['block_shape']:.2f} % | "
                      f"{100 * row['worst_object']:+.2f} % | {objects} |")
     return "\n".join(lines)
 
@@ -129,6 +145,8 @@ def main(argv=None) -> int:
     parser.add_argument("--gaps-mm", type=float, nargs="+", default=[0.1, 10.0, 20.0])
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--reference-samples", type=int, default=2048)
+    parser.add_argument("--reference-seeds", type=int, nargs="+", default=[1], choices=range(1, 1000),
+                        metavar="SEED", help="Cycles seeds averaged into the reference; two also measure its noise")
     parser.add_argument("--quality", default="medium", choices=("draft", "medium", "high"))
     parser.add_argument("--goral-args", default="")
     parser.add_argument("--threads", type=int, default=2)
@@ -148,7 +166,7 @@ def main(argv=None) -> int:
             print(markdown(rows[-1:]).splitlines()[-1], flush=True)
     results = {"command": shlex.join([sys.executable, *sys.argv]), "quality": args.quality,
                "goral_args": args.goral_args, "resolution": args.resolution,
-               "reference_samples": args.reference_samples, "rows": rows,
+               "reference_samples": args.reference_samples, "reference_seeds": args.reference_seeds, "rows": rows,
                "seconds": time.perf_counter() - started}
     (out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
     print(markdown(rows))

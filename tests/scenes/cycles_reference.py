@@ -121,6 +121,8 @@ def configure_reference(scene: bpy.types.Scene, samples: int = 64, resolution=No
     scene.render.use_compositing = False
     scene.render.use_sequencer = False
 
+    _sample_emitters_as_lights()
+
     if resolution is not None:
         width, height = (resolution, resolution) if np.ndim(resolution) == 0 else resolution
         if min(width, height) < 4:
@@ -129,6 +131,26 @@ def configure_reference(scene: bpy.types.Scene, samples: int = 64, resolution=No
         scene.render.resolution_y = int(height)
         scene.render.resolution_percentage = 100
     return scene
+
+
+def _sample_emitters_as_lights() -> None:
+    """Every emissive material sampled as a light from both sides.
+
+    Cycles' Auto emission sampling leaves a dim emitter out of light sampling, so that only
+    the paths that happen to hit it find it: the 30 m lamp box (its lamp's radiance 1/100
+    of the 3 m box's, for the same power) rendered 36 % off per pixel at 256 samples under
+    Auto, 11 % with the lamp sampled, in the same time as the 3 m box (bench/blotches.py's
+    scenes). What the render converges to is the same; only its noise is not."""
+    for material in bpy.data.materials:
+        if material.node_tree is not None and any(_emits(node) for node in material.node_tree.nodes):
+            material.cycles.emission_sampling = "FRONT_BACK"
+
+
+def _emits(node) -> bool:
+    if node.type == "EMISSION":
+        return True
+    strength = node.inputs.get("Emission Strength") if node.type == "BSDF_PRINCIPLED" else None
+    return strength is not None and (strength.is_linked or strength.default_value > 0.0)
 
 
 def corner_colours(obj: bpy.types.Object, attribute: str) -> np.ndarray:

@@ -51,10 +51,12 @@ def evened_block_error(image: np.ndarray, reference: dict) -> float:
 LIMIT = 0.016
 
 
-# Without and with the emitters' direct light per pixel sample at medium (as at high):
-# 3 m box 1.17 → 1.01 %, 0.3 m box 1.69 → 1.38 %. The 30 m box is left to
-# bench/blotches.py: Cycles' own render of it is noisy (1.3 % on blocks at 2048 samples).
-@pytest.mark.parametrize("scale, gap", [(3.0, 0.01), (0.3, 0.01)])
+# Measured at medium (3 × 3 samples a pixel): 3 m, 0.3 m and 30 m boxes 0.72, 1.02 and
+# 0.69 %; with the emitters' direct light interpolated from the nodes rather than lit per
+# sample, 0.76, 1.34 and 0.89 % (at 2 × 2 samples the 0.3 m box was 1.69 %). The 30 m
+# box's lamp is 1/100 as bright for the same power: Cycles samples it as a light only since
+# cycles_reference sets its emission sampling (under Auto, 1.3 % off on blocks by itself).
+@pytest.mark.parametrize("scale, gap", [(3.0, 0.01), (0.3, 0.01), (30.0, 0.01)])
 def test_a_lamp_just_under_the_ceiling_leaves_no_blotches_on_the_walls(tmp_path, scale, gap):
     # The ceiling round the lamp is lit nearly as brightly as the lamp and passes that on;
     # found by the gather's rays alone it left blotches a few patches wide on every wall
@@ -66,4 +68,6 @@ def test_a_lamp_just_under_the_ceiling_leaves_no_blotches_on_the_walls(tmp_path,
     done = blends.bake(source, "--render", exr, "--resolution", f"{SIZE}x{SIZE}", "--no-cache",
                        "-o", tmp_path / "baked.blend", "--quiet")
     assert done.returncode == 0, done.stderr
-    assert evened_block_error(read_exr(exr), reference) < LIMIT
+    error = evened_block_error(read_exr(exr), reference)
+    print(f"\n{scale:g} m box, lamp {1000 * gap:g} mm under the ceiling: blocks, means evened, {100 * error:.2f} %")
+    assert error < LIMIT
