@@ -252,10 +252,14 @@ class Bake:
         if self.gather is None or not (len(scene.lamps) or len(area) or len(faces)):
             return None
         lights = lighting.DirectLights(scene.lamps, area, faces, np.zeros(3), PIXEL_SHADOW_RAYS)
-        if not self.settings.pixel_emitters:      # the nodes' direct light of the lamps alone
-            return PixelDirect.where_sharp(self.patches, lights, self.node_lamp_direct, self.gather.frames.normals)
-        # The nodes' own direct light (the same lights) is what the samples replace.
-        return PixelDirect.where_sharp(self.patches, lights, self.node_direct, self.gather.frames.normals)
+        frames = self.gather.frames
+        # Nodes whose light was taken from inside their patch: on a contact's outline, or
+        # buried (most rays on backs; a ceiling over a two-sided lamp 20 mm down is too).
+        moved = gather.on_outlines(self.patches, frames.patch) | np.any(self.gather.points != frames.points, axis=1)
+        # The nodes' own direct light of the same lights is what the samples replace: the
+        # lamps' alone, or everything that lights directly.
+        node_direct = self.node_direct if self.settings.pixel_emitters else self.node_lamp_direct
+        return PixelDirect.where_sharp(self.patches, lights, node_direct, frames.normals, moved)
 
     @property
     def form_factors(self) -> np.ndarray:

@@ -107,13 +107,20 @@ class PixelDirect:
 
     @classmethod
     def where_sharp(cls, patches, lights: DirectLights, node_direct: np.ndarray,
-                    node_normals: np.ndarray) -> PixelDirect:
-        """Per-sample direct light on the patches a shadow edge (or a light's falloff) crosses.
+                    node_normals: np.ndarray, moved: np.ndarray | None = None) -> PixelDirect:
+        """Per-sample direct light on the patches a shadow edge (or a light's falloff) crosses,
+        and on those with a ``moved`` node.
 
-        ``node_direct`` is irradiance H (W/m²) at the nodes."""
+        ``node_direct`` is irradiance H (W/m²) at the nodes. ``moved`` (q,) bool marks the
+        nodes that took their light from inside a patch: on the outline of a lamp hanging
+        20 mm under a ceiling such a node held the light from over the lamp, so its patches
+        looked even and the falloff at the outline was smeared over them (+6 … +12 % on the
+        ceiling's row seen behind the lamp)."""
         light = node_direct.sum(axis=1)[patches.nodes]                    # (p, 4)
         mean = np.maximum(light.mean(axis=1), 1e-3 * max(float(light.mean()), 1e-300))
         sharp = (light.max(axis=1) - light.min(axis=1)) > SHARP * mean
+        if moved is not None:
+            sharp |= moved[patches.nodes].any(axis=1)
         return cls(lights, node_direct / np.pi, node_normals, sharp)
 
 

@@ -169,3 +169,42 @@ def test_a_shadow_edge_is_sharp_in_the_render_where_a_patch_straddles_it():
     assert row[lit] == pytest.approx(by_hand[lit] + bounce, rel=0.05, abs=0.002)
     assert row[np.abs(x) < 0.55].max() < 0.1 * by_hand[lit].min()
     assert np.abs(plain - np.where(lit, by_hand, 0)).mean() > 3 * np.abs(row - np.where(lit, by_hand, 0)).mean()
+
+
+def _parallel_rectangle(x: np.ndarray, y: np.ndarray, height: float, x_range, y_range) -> np.ndarray:
+    """Form factor from points (x, y) facing a parallel rectangle ``height`` away, the
+    classic closed form for a corner rectangle, summed with signs over the four corners."""
+    def corner(dx, dy):
+        a, b = np.abs(dx) / height, np.abs(dy) / height
+        f = (a / np.sqrt(1 + a * a) * np.arctan(b / np.sqrt(1 + a * a))
+             + b / np.sqrt(1 + b * b) * np.arctan(a / np.sqrt(1 + b * b))) / (2 * np.pi)
+        return np.sign(dx) * np.sign(dy) * f
+    (x1, x2), (y1, y2) = x_range, y_range
+    return corner(x2 - x, y2 - y) - corner(x1 - x, y2 - y) - corner(x2 - x, y1 - y) + corner(x1 - x, y1 - y)
+
+
+def test_a_ceiling_over_a_two_sided_lamp_just_under_it_shows_the_lamp_s_closed_form_light():
+    """A two-sided Emission quad 20 mm under a ceiling lights it with its back: the light
+    falls from L·F over the lamp to half at its outline and to little 20 mm out. The
+    ceiling's nodes over the lamp see backs with most of their rays and gather from half
+    way in, so the patches along the outline looked evenly lit. Lit per sample there, the
+    ceiling follows ρ·L·F across the outline; left to the nodes' light it was +45 % 5 mm
+    inside the outline and +25 % 10 mm inside."""
+    from goral.core.formfactors import FormFactorSettings
+
+    ceiling = [[-1, -1, 0], [-1, 1, 0], [1, 1, 0], [1, -1, 0]]                           # faces down
+    lamp = [[-0.3, -0.3, -0.02], [-0.3, 0.3, -0.02], [0.3, 0.3, -0.02], [0.3, -0.3, -0.02]]      # faces down
+    scene = Scene.from_polygons([np.array(ceiling, float), np.array(lamp, float)], rho=[(0.5,) * 3, (0.0,) * 3],
+                                emission=[(0.0,) * 3, (1.0,) * 3], two_sided=True)
+    result = bake(scene, BakeSettings(patch_size=0.2, method="sparse", gather_rays=64, pixel_emitters=True,
+                                      form_factors=FormFactorSettings(rays=16)))
+    x, y = (grid.ravel() for grid in np.meshgrid(np.linspace(-0.29, 0.29, 30), np.linspace(0.22, 0.34, 25)))
+    points = np.column_stack([x, y, np.zeros_like(y)])      # across the lamp's outline at y = 0.3
+    origins = points - [0.0, 0.0, 0.001]              # from inside the gap, straight up
+    directions = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    hits = result.geometry.tracer.intersect(origins, directions)
+    shown = render.shade_hits(result.geometry, result.node_irradiance, directions, hits, np.zeros(3), origins,
+                              result.pixel_direct(), np.random.default_rng(0))[:, 0]
+    by_hand = 0.5 * 1.0 * _parallel_rectangle(x, y, 0.02, (-0.3, 0.3), (-0.3, 0.3))
+    error = shown / by_hand - 1
+    assert np.abs(error).max() < 0.03, np.round(100 * error.reshape(25, 30).max(axis=1), 1)
