@@ -192,7 +192,7 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
                         help="largest patch edge in world metres, after the scene's unit scale "
                         "(default: from --quality, 1/24 of the scene's diagonal for medium)")
     parser.add_argument("--aa", type=int, metavar="N",
-                        help="anti-aliasing: N×N samples per pixel (default: from --quality, 3 for medium)")
+                        help="anti-aliasing: N×N samples per pixel (default: from --quality, 4 for medium)")
     parser.add_argument("--method", choices=("auto", "dense", "sparse"), default="auto",
                         help="light transport: dense is the full form-factor matrix (n² memory), sparse "
                         "samples each row with rays (memory and time about linear in the scene); auto "

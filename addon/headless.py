@@ -38,7 +38,7 @@ QUALITY = {
     "draft": {"patch_fraction": 1 / 12, "samples": 1, "rays": 64, "gather": 64, "refine": 0,
               "tolerance": 1e-3, "aa": 1},
     "medium": {"patch_fraction": 1 / 24, "samples": 2, "rays": 256, "gather": 256, "refine": 1,
-               "tolerance": 1e-4, "aa": 3, "pixel_emitters": True},
+               "tolerance": 1e-4, "aa": 4, "pixel_emitters": True},
     "high": {"patch_fraction": 1 / 48, "samples": 3, "rays": 1024, "gather": 1024, "refine": 2,
              "tolerance": 1e-6, "aa": 4, "pixel_emitters": True},
 }

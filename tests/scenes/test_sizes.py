@@ -60,7 +60,7 @@ def test_a_render_no_memory_holds_is_refused_at_once_with_the_resolution_that_fi
     line = refused_at_once(tmp_path, furnace, "--patch-size", "0.5", "--render", "x.png",
                            "--resolution", "40000x40000", "--memory-budget", "4GiB")
     # 40000² pixels: the float image alone is 19 GB, its tiles as much again, the PNG's copies more.
-    assert re.fullmatch(r"goral: error: a 40000x40000 render at 3x3 samples a pixel needs about (\d+)\.\d\d GiB on "
+    assert re.fullmatch(r"goral: error: a 40000x40000 render at 4x4 samples a pixel needs about (\d+)\.\d\d GiB on "
                         r"top of the bake's \d+ MiB, more than the memory budget of 4.00 GiB: render at most "
                         r"(\d+)x\2 \(--resolution \2x\2\), or raise --memory-budget if the machine has the memory",
                         line), line
