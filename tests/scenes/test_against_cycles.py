@@ -602,12 +602,15 @@ def test_a_living_room_made_with_operators_matches_the_diffuse_part_of_cycles(tm
     # came out 6–9 % off in green, the same way in every run (the camera's samples are
     # seeded), which once hid a +5 % error of its light (the table legs' shadows blurred
     # across patches, which per-sample emitters mend). At 8 × 8 (1.3 s more) the rug measured
-    # +1.2 / +1.8 / +0.8 % (+5.9 % green with the emitters' light interpolated).
+    # green +2.5 … +2.9 % in four runs, +6.1 % with the emitters' light interpolated. Cycles'
+    # own rug moves too: this reference (512 samples, seed 0) and one of 1024 samples at seed 1
+    # differ by 1.1 % in green, so the rug's bound is the others' 3 % and that 1 %.
     _, _, rows = diffuse_means(tmp_path, blends.save(tmp_path / "living_room.blend"), 512, cache, ["--aa", "8"])
     print(f"\nliving room\n{table(rows)}")
     assert {"Room", "Rug", "Table", "Ball"} <= {row[0] for row in rows}
+    bounds = {"Rug": 0.04}
     for name, theirs, mine, _ in rows:
-        assert relative_error(mine, theirs).max() < 0.03, f"{name}\n{table(rows)}"
+        assert relative_error(mine, theirs).max() < bounds.get(name, 0.03), f"{name}\n{table(rows)}"
 
 
 # A glossy floor of black base (default Principled, roughness 0.5) under a spot that lights
