@@ -75,7 +75,7 @@ def run_scene(scale: float, gap_mm: float, args, out: Path) -> dict:
     source = folder / "scene.blend"
     bpy.context.preferences.filepaths.save_version = 0
     bpy.ops.wm.save_as_mainfile(filepath=str(source), compress=True)
-    renders = [_reference(args, out / name, folder, seed) for seed in args.reference_seeds]
+    renders = [_reference(args, (args.references or out) / name, folder, seed) for seed in args.reference_seeds]
     reference = dict(renders[0], radiance=np.mean([r["radiance"] for r in renders], axis=0))
     reference_seconds = sum(r["seconds"] for r in renders)
     mask = cc.lit_mask(reference, ["Lamp"])
@@ -105,10 +105,11 @@ def run_scene(scale: float, gap_mm: float, args, out: Path) -> dict:
     return row
 
 
-def _reference(args, stored_in: Path, folder: Path, seed: int) -> dict:
-    """Cycles' render of the scene open now at ``seed``: from ``--references`` if there, else rendered and kept."""
+def _reference(args, kept_in: Path, folder: Path, seed: int) -> dict:
+    """Cycles' render of the scene open now at ``seed``: the one kept in ``kept_in`` if there,
+    else rendered (its EXR in ``folder``) and kept."""
     suffix = "" if seed == 1 else f"_seed{seed}"          # seed 1's name is the one earlier runs kept
-    path = (args.references or stored_in.parent) / stored_in.name / f"cycles_{args.reference_samples}{suffix}.npz"
+    path = kept_in / f"cycles_{args.reference_samples}{suffix}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists():
         stored = np.load(path, allow_pickle=True)
