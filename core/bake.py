@@ -253,9 +253,10 @@ class Bake:
             return None
         lights = lighting.DirectLights(scene.lamps, area, faces, np.zeros(3), PIXEL_SHADOW_RAYS)
         frames = self.gather.frames
-        # Nodes whose light was taken from inside their patch: on a contact's outline, or
-        # buried (most rays on backs; a ceiling over a two-sided lamp 20 mm down is too).
-        moved = gather.on_outlines(self.patches, frames.patch) | np.any(self.gather.points != frames.points, axis=1)
+        # Nodes that gathered from their inner point, half way into their patch: on a
+        # contact's outline, or buried (most rays on backs; a ceiling over a two-sided lamp
+        # 20 mm down is too).
+        moved = np.all(self.gather.points == frames.inner, axis=1)
         # The nodes' own direct light of the same lights is what the samples replace: the
         # lamps' alone, or everything that lights directly.
         node_direct = self.node_direct if self.settings.pixel_emitters else self.node_lamp_direct

@@ -120,12 +120,12 @@ def node_frames(patches: Patches) -> NodeFrames:
     # mean centre of all its patches lies inside a curved surface, under the patches: a
     # sphere's nodes gathered from inside it and went black.)
     towards = patches.centres[patch] - patches.node_positions
-    inset = np.where(on_outlines(patches, patch)[:, None], INNER, INSET)
+    inset = np.where(_on_outlines(patches, patch)[:, None], INNER, INSET)
     return NodeFrames(patches.node_positions + inset * towards, patches.node_positions + INNER * towards,
                       normal / np.where(length > 0, length, 1), patch)
 
 
-def on_outlines(patches: Patches, patch: np.ndarray) -> np.ndarray:
+def _on_outlines(patches: Patches, patch: np.ndarray) -> np.ndarray:
     """Open nodes on the outline of something resting on their face (where a covered node
     sits too), (q,) bool. They gather from INNER of the way in: at the outline itself a
     node looks half into the lit gap under a hanging panel, or half under the box."""

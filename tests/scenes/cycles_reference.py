@@ -139,8 +139,9 @@ def _sample_emitters_as_lights() -> None:
     Cycles' Auto emission sampling leaves a dim emitter out of light sampling, so that only
     the paths that happen to hit it find it: the 30 m lamp box (its lamp's radiance 1/100
     of the 3 m box's, for the same power) rendered 36 % off per pixel at 256 samples under
-    Auto, 11 % with the lamp sampled, in the same time as the 3 m box (bench/blotches.py's
-    scenes). What the render converges to is the same; only its noise is not."""
+    Auto in 2.9 s, 11 % with the lamp sampled in 7.3 s, as long as the 3 m box takes (both
+    against an Auto reference, itself noisy; bench/blotches.py's scenes). What the render
+    converges to is the same; only its noise is not."""
     for material in bpy.data.materials:
         if material.node_tree is not None and any(_emits(node) for node in material.node_tree.nodes):
             material.cycles.emission_sampling = "FRONT_BACK"
