@@ -257,3 +257,20 @@ def point_rays(points, normals, lift, nodes, per_axis, key):
 def stream_key(seed: int, *identity: int) -> np.uint64:
     """The 64-bit key of a random stream from the bake's seed and what the stream is for."""
     return np.uint64(np.random.SeedSequence([seed, *identity]).generate_state(1, np.uint64)[0])
+
+
+@njit(cache=True, nogil=True)
+def rows_product(indptr, indices, values, vectors):
+    """Rows of F·X for compressed rows of F: (r, k) float64 from float32 values, X (n, k) float64.
+
+    Each row's sum runs over its entries in stored order, without fast-math, so the bits
+    are the same on any machine; the values are widened one at a time, with no float64
+    copy of the row block."""
+    out = np.zeros((len(indptr) - 1, vectors.shape[1]))
+    for row in range(len(indptr) - 1):
+        for entry in range(indptr[row], indptr[row + 1]):
+            value = np.float64(values[entry])
+            column = indices[entry]
+            for k in range(vectors.shape[1]):
+                out[row, k] += value * vectors[column, k]
+    return out

@@ -25,11 +25,13 @@ METHODS = ("dense", "sparse")
 CHOICES = ("auto",) + METHODS
 # Bytes per entry of dense F at the solve, the dense bake's peak, by solver (tracemalloc
 # of bench/memory.py, 2026-12-18: 4224 patches measured 20.7, 5.2, 16.2 and 16.3): float32
-# F's blocks (4), and LU's float64 system I − ρF of each band solved at once (8 each, one
-# band per thread, factorised in place), Jacobi's products a block at a time (~1), the
-# sequential solvers' assembled float32 F (4) and its float64 copy or transpose (8).
+# F's blocks (4), and LU's float64 system I − ρF of each band solved at once (16 each, one
+# band per thread: the system and the copy numpy's gesv factorises, which tracemalloc does
+# not see; scipy's in-place getrf needed 8, docs/packaging.md), Jacobi's products a block
+# at a time (~1), the sequential solvers' assembled float32 F (4) and its float64 copy or
+# transpose (8).
 DENSE_BYTES_PER_ENTRY = {"jacobi": 5, "gauss_seidel": 17, "progressive": 17}
-LU_BAND_BYTES_PER_ENTRY = 8
+LU_BAND_BYTES_PER_ENTRY = 16
 # Bytes per patch besides F (patch and node arrays, the Embree scene, gather and
 # direct-light temporaries: an upper bound from /usr/bin/time -v of bench/scale.py), and
 # what any bake holds whatever its size: 12 MiB since the contour integral runs compiled

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from typing import Callable
 
@@ -65,7 +64,7 @@ def solve(method: str, form_factors: np.ndarray, rho: np.ndarray, emitted: np.nd
 # (Jacobi's residual is its last change, so it ends below 1×; the others near it).
 RESIDUAL_SLACK = 10.0
 # LU's residual is a few ulps whatever the matrix; a reciprocal condition number below
-# this says its digits mean nothing (LAPACK gecon: 1e-12 leaves ~4 of float64's 16).
+# this says its digits mean nothing (1e-12 leaves ~4 of float64's 16).
 MIN_RCOND = 1e-12
 ESCAPE_HINT = ("the light has no steady state where surfaces reflect all of it and none escapes: lower the "
                "brightest reflectances below 1 (Base Color 0.95, say), or let light out of the scene")
@@ -111,24 +110,31 @@ def lu_band(F: np.ndarray, rho: np.ndarray, emitted: np.ndarray) -> np.ndarray:
 
 
 def lu_solve_system(system: np.ndarray, emitted: np.ndarray) -> np.ndarray:
-    """Solve system·B = E by LU (LAPACK getrf/getrs), overwriting the C-ordered float64
-    ``system``; refuses a system too close to singular for its answer to mean anything."""
-    from scipy.linalg import LinAlgWarning, lapack, lu_factor, lu_solve
+    """Solve system·B = E by LU (numpy's LAPACK gesv, which factorises a copy of the
+    float64 ``system``); refuses a system too close to singular for its answer to mean
+    anything.
 
+    The system is I − ρF with ρF ≥ 0, so while light settles its inverse is the series
+    I + ρF + (ρF)² + … ≥ 0, and solving for the vector of ones as well (the same
+    factorisation, one more column) gives R = (I − ρF)⁻¹·1 ≥ 1 whose largest entry is
+    ‖(I − ρF)⁻¹‖∞ exactly: the condition number for free, where LAPACK's gecon estimates it.
+    An entry below 1 says the series diverges: no steady state."""
     n = len(system)
-    # The transpose's 1-norm (largest row sum of |system|), a few rows at a time.
+    # ‖system‖∞, its largest row sum of |system|, a few rows at a time.
     norm = max((float(np.abs(system[lo:lo + RESIDUAL_ROWS]).sum(axis=1).max())
                 for lo in range(0, n, RESIDUAL_ROWS)), default=0.0)
-    # LAPACK works in column order: the transpose of a C-ordered array is one, so it is
-    # factorised in place (no second n² copy) and solved transposed.
-    with warnings.catch_warnings():              # a singular system is refused below, by its rcond
-        warnings.simplefilter("ignore", LinAlgWarning)
-        factors = lu_factor(system.T, overwrite_a=True, check_finite=False)
-    rcond = float(lapack.dgecon(factors[0], norm, norm="1")[0]) if n else 1.0
+    if not n:
+        return np.zeros(0)
+    try:
+        solved = np.linalg.solve(system, np.stack([emitted, np.ones(n)], axis=1))
+    except np.linalg.LinAlgError:
+        solved = np.full((n, 2), np.nan)
+    reach = solved[:, 1]
+    rcond = 1.0 / (norm * float(reach.max())) if np.isfinite(reach).all() and reach.min() >= 1.0 - 1e-9 else 0.0
     if not rcond >= MIN_RCOND:
         raise SceneError(f"the radiosity system is singular or nearly so (reciprocal condition number "
                          f"{rcond:.1e}): {ESCAPE_HINT}")
-    return lu_solve(factors, emitted, trans=1, check_finite=False)
+    return solved[:, 0]
 
 
 # Rows turned to float64 at a time (the residual, the norm): F·B of a float32 F would

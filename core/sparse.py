@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_array
 
 from . import kernels
 from .formfactors import FormFactorSettings
@@ -55,10 +54,9 @@ class SparseBlock:
         return self.indptr.nbytes + self.indices.nbytes + self.values.nbytes + self.escape.nbytes
 
     def product(self, vectors: np.ndarray) -> np.ndarray:
-        """Rows of F·X for X (n, k), (r, k) float64 (scipy's row loop: the same bits anywhere)."""
-        rows = csr_array((self.values.astype(np.float64), self.indices, self.indptr),
-                         shape=(self.stop - self.start, self.size))
-        return np.asarray(rows @ vectors)
+        """Rows of F·X for X (n, k), (r, k) float64 (a compiled row loop: the same bits anywhere)."""
+        return kernels.rows_product(self.indptr, self.indices, self.values,
+                                    np.ascontiguousarray(vectors, np.float64))
 
     @property
     def matrix(self) -> np.ndarray:

@@ -6,6 +6,7 @@ import dataclasses
 import re
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,8 +20,15 @@ from goral.core.samples import cornell_box, cornell_camera
 from goral.core.scene import Lamps, Scene, check
 
 
-@pytest.mark.parametrize("solver", ["lu", "jacobi", "gauss_seidel", "progressive"])
-def test_the_estimate_covers_a_dense_bake_s_peak_without_doubling_it(solver):
+@pytest.fixture(scope="module")
+def compiled():
+    """A first bake loads the compiled kernels (numba's one-off, ~25 MiB of Python objects
+    that tracemalloc counts), which is no part of a bake's arrays."""
+    bake(cornell_box(), BakeSettings(patch_size=0.25, method="dense", gather_rays=0))
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel", "progressive"])   # LU: below
+def test_the_estimate_covers_a_dense_bake_s_peak_without_doubling_it(solver, compiled):
     settings = BakeSettings(patch_size=0.035, method="dense", solver=solver, gather_rays=0,
                             form_factors=FormFactorSettings(samples=1), tolerance=1e-4)
     tracemalloc.start()
@@ -31,6 +39,30 @@ def test_the_estimate_covers_a_dense_bake_s_peak_without_doubling_it(solver):
         tracemalloc.stop()
     estimate = methods.estimate("dense", len(result.patches), settings.form_factors, 0, solver)
     assert len(result.patches) > 1500
+    assert peak <= estimate <= 2 * peak, (peak / 2 ** 20, estimate / 2 ** 20)
+
+
+def _process_peak_above_now(work) -> int:
+    """Bytes the process's resident high-water mark rose by during ``work()`` (Linux):
+    it sees what C libraries allocate with malloc, which tracemalloc does not."""
+    def status(key):
+        with open("/proc/self/status") as lines:
+            return next(int(line.split()[1]) * 1024 for line in lines if line.startswith(key))
+    with open("/proc/self/clear_refs", "w") as reset:
+        reset.write("5")                              # the high-water mark restarts from now
+    start = status("VmRSS")
+    work()
+    return status("VmHWM") - start
+
+
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="needs Linux's /proc")
+def test_the_lu_estimate_covers_its_peak_and_the_copy_numpy_s_lapack_factorises_without_doubling_it():
+    settings = BakeSettings(patch_size=0.035, method="dense", solver="lu", gather_rays=0,
+                            form_factors=FormFactorSettings(samples=1), tolerance=1e-4)
+    patches = len(bake(cornell_box(), settings).patches)      # compiled kernels and pages warm
+    peak = _process_peak_above_now(lambda: bake(cornell_box(), settings))
+    estimate = methods.estimate("dense", patches, settings.form_factors, 0, "lu")
+    assert patches > 1500
     assert peak <= estimate <= 2 * peak, (peak / 2 ** 20, estimate / 2 ** 20)
 
 
