@@ -24,7 +24,7 @@ find_python = $$(p=$$(command -v python$(1) 2>/dev/null); \
 MARK := $(VENV)/.python-3.13
 LTS_MARK := $(LTS)/.python-3.11
 
-.PHONY: venv venv-lts test demo bench extension clean distclean
+.PHONY: venv venv-lts test demo bench extension extension-lock clean distclean
 
 venv: $(STAMP)
 venv-lts: $(LTS_STAMP)
@@ -73,11 +73,16 @@ bench: venv
 	@test -f bench/run.py || { echo "make: bench/run.py does not exist yet; benchmarks land with their issue" >&2; exit 1; }
 	$(PY) bench/run.py --out out/bench
 
-# The Blender extension: dist/goral-<version>-<platform>.zip for each platform (or those
-# in PLATFORMS), with the wheels of packaging/wheels.lock fetched from PyPI.
+# The Blender extension: dist/goral-<version>-<platform>-python<3.11|3.13>.zip for each
+# platform (or those in PLATFORMS) and Blender line, with the wheels of
+# packaging/locks/<platform>.lock fetched from PyPI. extension-lock writes those locks
+# from packaging/wheels.lock (after changing it).
 PLATFORMS ?= linux-x64 windows-x64 macos-arm64 macos-x64
 extension: venv
 	$(PY) packaging/extension.py --platforms $(PLATFORMS)
+
+extension-lock: venv
+	$(PY) packaging/resolve.py --platforms $(PLATFORMS)
 
 clean:
 	rm -rf out build dist .pytest_cache *.egg-info

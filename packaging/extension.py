@@ -1,13 +1,16 @@
-"""Build Goral's Blender extension: dist/goral-<version>-<platform>.zip, one per platform.
+"""Build Goral's Blender extension: one zip per platform and Blender line, in dist/.
 
-    .venv/bin/python packaging/extension.py [--platforms linux-x64 ...] [--out dist]
+    .venv/bin/python packaging/extension.py [--platforms linux-x64 ...] [--pythons 3.11 3.13] [--out dist]
+    .venv/bin/python packaging/extension.py --resolve-only     (pip's search for every wheel, nothing fetched)
 
 What it does, with Blender's own tools (the extension builder shipped in the bpy wheel):
-the wheels of packaging/wheels.lock are downloaded from PyPI for every platform and for
-Python 3.11 and 3.13 (cached under build/wheels/); the extension's own files (what git
+for each platform and each Python Blender ships (3.11 for Blender 4.5 LTS and 5.0, 3.13
+for 5.1 and later), the wheels of packaging/locks/<platform>.lock for that Python are
+downloaded from PyPI (cached under build/wheels/); the extension's own files (what git
 tracks, less what the manifest's [build] excludes) are staged in build/extension/ with a
-manifest that lists those wheels and the platforms; ``blender_ext.py validate`` checks
-it, and ``blender_ext.py build --split-platforms`` writes one zip per platform.
+manifest naming that platform, those wheels and the Blender versions of that Python;
+``blender_ext.py build`` writes dist/goral-<version>-<platform>-python<X.Y>.zip and
+``blender_ext.py validate`` checks the zip.
 """
 
 from __future__ import annotations
@@ -16,21 +19,15 @@ import argparse
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-LOCK = ROOT / "packaging" / "wheels.lock"
-PYTHONS = ("3.11", "3.13")
-MARKER = "# PLATFORMS AND WHEELS: packaging/extension.py writes them here in the build's copy."      # Blender 4.5 LTS and 5.0; Blender 5.3
-# Blender's platform names, and the wheel platform tags pip may take for each (pip adds
-# the older macOS versions of a macOS tag by itself).
-PLATFORMS = {
-    "linux-x64": ["manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux_2_17_x86_64",
-                  "manylinux2014_x86_64"],
-    "windows-x64": ["win_amd64"],
-    "macos-arm64": ["macosx_14_0_arm64"],
-    "macos-x64": ["macosx_13_0_x86_64"],
-}
+import wheels
+from packaging.utils import canonicalize_name, parse_wheel_filename
+from packaging.version import Version
+
+ROOT = wheels.ROOT
+MARKER = "# PLATFORMS AND WHEELS: packaging/extension.py writes them here in the build's copy."
 
 
 def builder() -> Path:
@@ -43,16 +40,30 @@ def builder() -> Path:
     return found[-1]
 
 
-def download(platform: str, folder: Path) -> list[Path]:
-    """The locked wheels for one platform and both Pythons, downloaded once into ``folder``."""
+def download(platform: str, python: wheels.Python, folder: Path) -> list[Path]:
+    """The wheels of one platform's lock for one Python, downloaded once into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
-    for python in PYTHONS:
-        tags = [flag for tag in PLATFORMS[platform] for flag in ("--platform", tag)]
-        subprocess.run([sys.executable, "-m", "pip", "download", "--isolated", "--disable-pip-version-check",
-                        "--no-input", "-q", "--index-url", "https://pypi.org/simple", "--only-binary=:all:",
-                        "--no-deps", "--implementation", "cp", "--python-version", python, *tags,
-                        "-r", str(LOCK), "-d", str(folder)], check=True)
-    return sorted(folder.glob("*.whl"))
+    pins = wheels.pins_for(platform, python)
+    done = wheels.pip("download", platform, python, pins, folder)
+    if done.returncode != 0:
+        sys.exit(f"extension: pip found no wheel for {platform}, Python {python.version}: "
+                 f"{done.stderr.strip().splitlines()[-1] if done.stderr.strip() else done.returncode}; "
+                 "run `make extension-lock` after changing packaging/wheels.lock")
+    wanted = {(canonicalize_name(pin.split("==")[0]), Version(pin.split("==")[1])) for pin in pins}
+    return sorted(w for w in folder.glob("*.whl") if parse_wheel_filename(w.name)[:2] in wanted)  # not older pins
+
+
+def unresolved() -> list[str]:
+    """pip's complaint for every platform and Python whose lock has a pin without a wheel."""
+    jobs = [(platform, python) for platform in wheels.PLATFORMS for python in wheels.PYTHONS]
+
+    def check(job):
+        platform, python = job
+        found = wheels.resolved_versions(platform, python, wheels.pins_for(platform, python))
+        return None if isinstance(found, dict) else f"{platform}, Python {python.version}: {found}"
+
+    with ThreadPoolExecutor(len(jobs)) as pool:              # pip waits on the network, not the CPU
+        return [problem for problem in pool.map(check, jobs) if problem]
 
 
 def tracked_files() -> list[Path]:
@@ -62,8 +73,8 @@ def tracked_files() -> list[Path]:
     return [ROOT / name for name in listed.decode().split("\0") if name]
 
 
-def stage(wheels: list[Path], platforms: list[str], folder: Path) -> Path:
-    """The extension's files with a manifest naming its wheels and platforms."""
+def stage(wheel_files: list[Path], platform: str, python: wheels.Python, folder: Path) -> Path:
+    """The extension's files with a manifest naming its wheels, platform and Blender versions."""
     shutil.rmtree(folder, ignore_errors=True)
     for path in tracked_files():
         if path.is_file():
@@ -71,39 +82,63 @@ def stage(wheels: list[Path], platforms: list[str], folder: Path) -> Path:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, target)
     (folder / "wheels").mkdir()
-    for wheel in wheels:
+    for wheel in wheel_files:
         shutil.copy2(wheel, folder / "wheels" / wheel.name)
     manifest = (folder / "blender_manifest.toml").read_text()
     if MARKER not in manifest:
         sys.exit(f"extension: blender_manifest.toml has lost its line {MARKER!r}")
-    listed = "".join(f'  "./wheels/{wheel.name}",\n' for wheel in wheels)
-    written = ("platforms = [" + ", ".join(f'"{p}"' for p in platforms) + "]\n"
-               f"wheels = [\n{listed}]")
-    manifest = manifest.replace(MARKER, written)
+    lowest = 'blender_version_min = "4.5.0"'
+    if lowest not in manifest:
+        sys.exit(f"extension: blender_manifest.toml has lost its line {lowest!r}")
+    manifest = manifest.replace(lowest, f'blender_version_min = "{python.blender_min}"'
+                                + (f'\nblender_version_max = "{python.blender_max}"' if python.blender_max else ""))
+    listed = "".join(f'  "./wheels/{wheel.name}",\n' for wheel in wheel_files)
+    manifest = manifest.replace(MARKER, f'platforms = ["{platform}"]\nwheels = [\n{listed}]')
     (folder / "blender_manifest.toml").write_text(manifest)
     return folder
 
 
+def zip_name(platform: str, python: wheels.Python) -> str:
+    import tomllib
+
+    version = tomllib.loads((ROOT / "blender_manifest.toml").read_text())["version"]
+    return f"goral-{version}-{platform}-python{python.version}.zip"
+
+
+def build(platform: str, python: wheels.Python, out: Path) -> Path:
+    wheel_files = download(platform, python, ROOT / "build" / "wheels" / platform / python.version)
+    source = stage(wheel_files, platform, python, ROOT / "build" / "extension")
+    tool = builder()
+    out.mkdir(parents=True, exist_ok=True)
+    target = out / zip_name(platform, python)
+    subprocess.run([sys.executable, str(tool), "build", "--source-dir", str(source), "--output-filepath",
+                    str(target)], check=True, stdout=subprocess.DEVNULL)
+    subprocess.run([sys.executable, str(tool), "validate", str(target)], check=True, stdout=subprocess.DEVNULL)
+    return target
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--platforms", nargs="+", choices=sorted(PLATFORMS), default=list(PLATFORMS),
+    parser.add_argument("--platforms", nargs="+", choices=sorted(wheels.PLATFORMS), default=list(wheels.PLATFORMS),
                         help="platforms to build for (default: all)")
+    parser.add_argument("--pythons", nargs="+", choices=[p.version for p in wheels.PYTHONS],
+                        default=[p.version for p in wheels.PYTHONS], help="Blender lines, by Python (default: both)")
     parser.add_argument("--out", type=Path, default=ROOT / "dist", help="folder for the zips (default: dist/)")
+    parser.add_argument("--resolve-only", action="store_true",
+                        help="only ask pip for every platform's and Python's wheels, and fetch nothing")
     args = parser.parse_args(argv)
-    wheels: list[Path] = []
+    if args.resolve_only:
+        problems = unresolved()
+        for problem in problems:
+            print(f"extension: no wheel: {problem}", file=sys.stderr)
+        print(f"{len(wheels.PLATFORMS) * len(wheels.PYTHONS) - len(problems)} of "
+              f"{len(wheels.PLATFORMS) * len(wheels.PYTHONS)} platform and Python locks resolve")
+        return 1 if problems else 0
     for platform in args.platforms:
-        wheels += download(platform, ROOT / "build" / "wheels" / platform)
-    unique = sorted({wheel.name: wheel for wheel in wheels}.values(), key=lambda w: w.name)
-    source = stage(unique, args.platforms, ROOT / "build" / "extension")
-    tool = builder()
-    subprocess.run([sys.executable, str(tool), "validate", str(source)], check=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    subprocess.run([sys.executable, str(tool), "build", "--source-dir", str(source), "--output-dir",
-                    str(args.out), "--split-platforms"], check=True)
-    for platform in args.platforms:
-        for zip_path in sorted(args.out.glob(f"goral-*-{platform.replace('-', '_')}.zip")):
-            print(f"wrote {zip_path.relative_to(ROOT) if zip_path.is_relative_to(ROOT) else zip_path} "
-                  f"({zip_path.stat().st_size / 2 ** 20:.0f} MiB)")
+        for python in (p for p in wheels.PYTHONS if p.version in args.pythons):
+            target = build(platform, python, args.out)
+            shown = target.relative_to(ROOT) if target.is_relative_to(ROOT) else target
+            print(f"wrote {shown} ({target.stat().st_size / 2 ** 20:.1f} MiB), validated")
     return 0
 
 

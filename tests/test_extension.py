@@ -17,13 +17,42 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-CHILD = r'''
+# Blender's own Python has only Blender's packages: this environment's others are hidden
+# from the child, so each module the add-on imports comes from its wheels or is missing.
+BLENDER_ONLY = r'''
+import importlib.abc, importlib.machinery, sys, sysconfig
+PRELOADED = set(sys.modules)                              # the interpreter's start-up (site, .pth files)
+from importlib import metadata
+ENVIRONMENT = sysconfig.get_paths()["purelib"]
+OWNERS = metadata.packages_distributions()
+BLENDER_SHIPS = set(sys.argv[-1].split(","))
+
+class BlenderOnly(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if path is not None or name in sys.builtin_module_names:
+            return None                                   # submodules follow their package
+        spec = importlib.machinery.PathFinder.find_spec(name, sys.path)
+        origin = str(getattr(spec, "origin", None) or (spec.submodule_search_locations or [""])[0] if spec else "")
+        if not origin.startswith(ENVIRONMENT) or origin.startswith(f"{ENVIRONMENT}/bpy/"):
+            return spec
+        if set(OWNERS.get(name, [name])) & BLENDER_SHIPS:
+            return spec
+        elsewhere = [entry for entry in sys.path if not entry.startswith(ENVIRONMENT)]
+        found = importlib.machinery.PathFinder.find_spec(name, elsewhere)
+        if found is None:
+            raise ModuleNotFoundError(f"{name} is neither Blender's nor in the extension's wheels", name=name)
+        return found
+
+sys.meta_path.insert(0, BlenderOnly())
+'''
+
+CHILD = BLENDER_ONLY + r'''
 import json, os, shutil, sys, tempfile
 sys.meta_path = [f for f in sys.meta_path if "editable" not in getattr(f, "__module__", "")]
 import importlib.util
 assert importlib.util.find_spec("goral") is None, "the development copy is still importable"
 import bpy, addon_utils
-zip_path, scene_path = sys.argv[-2:]
+zip_path, scene_path = sys.argv[-3:-1]
 found = {}
 found["install"] = sorted(bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
                                                                    enable_on_install=True))
@@ -36,6 +65,15 @@ found["coloured"] = sorted(o.name for o in bpy.context.scene.objects
 prefs = bpy.context.preferences.addons[found["enabled"][0]].preferences
 prefs.farm, prefs.local_workers, prefs.worker_memory = "LOCAL", 2, 1.0
 found["farm_bake"] = sorted(bpy.ops.goral.bake())
+found["test_farm"] = sorted(bpy.ops.goral.test_farm())     # a local farm and a Dask client in Blender
+import sysconfig
+from importlib import metadata
+environment = sysconfig.get_paths()["purelib"]          # the test's own site-packages, not the extension's
+owners = metadata.packages_distributions()
+found["from_the_environment"] = sorted({owner for name, module in list(sys.modules.items())
+                                        if name not in PRELOADED and str(getattr(module, "__file__", None) or "").startswith(environment)
+                                        and not module.__file__.startswith(f"{environment}/bpy/")
+                                        for owner in owners.get(name.split(".")[0], [name.split(".")[0]])})
 import subprocess
 local = sys.modules["goral.farm.local"]          # the add-on runs from its copy named goral
 found["worker_goral"] = subprocess.run([sys.executable, "-c", "import goral, dask; print(goral.__file__)"],
@@ -66,29 +104,127 @@ print("RESULT " + json.dumps(found))
 
 
 @pytest.fixture(scope="module")
-def extension_zip() -> Path:
-    """The Linux package, built as `make extension PLATFORMS=linux-x64` builds it."""
+def extension_zips() -> dict[str, Path]:
+    """The Linux packages, built as `make extension PLATFORMS=linux-x64` builds them: {Python: zip}."""
     done = subprocess.run([sys.executable, str(ROOT / "packaging" / "extension.py"), "--platforms", "linux-x64"],
                           capture_output=True, text=True, cwd=ROOT, timeout=1200)
     assert done.returncode == 0, done.stdout + done.stderr
-    found = sorted((ROOT / "dist").glob("goral-*-linux_x64.zip"))
-    assert found, done.stdout
-    return found[-1]
+    found = {python: sorted((ROOT / "dist").glob(f"goral-*-linux-x64-python{python}.zip")) for python in ("3.11", "3.13")}
+    assert all(found.values()), done.stdout
+    return {python: zips[-1] for python, zips in found.items()}
 
 
-def test_the_built_zip_holds_the_extension_s_code_and_wheels_only(extension_zip):
+@pytest.fixture(scope="module")
+def extension_zip(extension_zips) -> Path:
+    """The package for this Blender's Python."""
+    return extension_zips["{}.{}".format(*sys.version_info[:2])]
+
+
+# What the add-on may import from outside its own wheels: Blender itself and what Blender ships
+# (bpy's own requirements, and theirs).
+BLENDER_SHIPS = {"bpy", "numpy", "OpenImageIO", "requests", "urllib3", "certifi", "idna", "charset-normalizer",
+                 "zstandard", "Cython", "cattrs", "attrs"}
+
+
+def test_each_zip_holds_the_extension_s_code_and_only_its_python_s_wheels(extension_zips):
+    import tomllib
     import zipfile
 
-    names = zipfile.ZipFile(extension_zip).namelist()
-    assert "blender_manifest.toml" in names and "addon/operators.py" in names and "core/bake.py" in names
-    assert not [n for n in names if n.split("/")[0] in {"tests", "bench", "docs", "sample_scenes", "out",
-                                                         "packaging", ".venv", ".git", "build", "dist"}]
-    wheels = [n for n in names if n.startswith("wheels/")]
-    for name in ("embreex", "dask", "distributed", "cryptography", "numba", "scipy"):
-        for python in ("cp311", "cp313"):
-            assert any(n.startswith(f"wheels/{name}-") and (python in n or "py3-none" in n or "abi3" in n)
-                       for n in wheels), (name, python)
-    assert not [n for n in wheels if n.startswith(("wheels/numpy-", "wheels/OpenImageIO-"))]  # Blender's own
+    for python, path in extension_zips.items():
+        archive = zipfile.ZipFile(path)
+        names = archive.namelist()
+        assert "blender_manifest.toml" in names and "addon/operators.py" in names and "core/bake.py" in names
+        assert not [n for n in names if n.split("/")[0] in {"tests", "bench", "docs", "sample_scenes", "out",
+                                                             "packaging", ".venv", ".git", "build", "dist"}]
+        wheels = [n.removeprefix("wheels/") for n in names if n.startswith("wheels/")]
+        for name in ("embreex", "dask", "distributed", "cryptography", "numba", "llvmlite"):
+            assert any(w.startswith(f"{name}-") for w in wheels), (python, name)
+        tag = "cp" + python.replace(".", "")
+        other = {"3.11": "cp313", "3.13": "cp311"}[python]
+        assert not [w for w in wheels if f"-{other}-{other}-" in w], (python, wheels)  # the other line's
+        assert [w for w in wheels if f"-{tag}-{tag}-" in w]                        # (abi3 ones serve both)
+        assert not [w for w in wheels if w.startswith(("numpy-", "OpenImageIO-", "scipy-", "fsspec-", "partd-"))]
+        assert any(w.startswith("importlib_metadata-") for w in wheels) == (python == "3.11")   # stdlib from 3.12
+        manifest = tomllib.loads(archive.read("blender_manifest.toml").decode())
+        assert manifest["platforms"] == ["linux-x64"]
+        assert sorted(f"./wheels/{w}" for w in wheels) == sorted(manifest["wheels"])
+        assert (manifest["blender_version_min"], manifest.get("blender_version_max")) == {
+            "3.11": ("4.5.0", "5.1.0"), "3.13": ("5.1.0", None)}[python]
+        assert path.stat().st_size <= 100 * 2 ** 20, f"{path.name}: {path.stat().st_size / 2 ** 20:.1f} MiB"
+
+
+def test_blender_refuses_the_other_line_s_zip_with_its_reason(extension_zips, tmp_path):
+    here = "{}.{}".format(*sys.version_info[:2])
+    other = next(path for python, path in extension_zips.items() if python != here)
+    script = ("import sys, bpy\n"
+              "bpy.ops.extensions.package_install_files(filepath=sys.argv[-1], repo='user_default',"
+              " enable_on_install=True)\n"
+              "print('ENABLED', [a.module for a in bpy.context.preferences.addons if 'goral' in a.module])\n")
+    done = subprocess.run([sys.executable, "-P", "-c", script, str(other)], capture_output=True, text=True,
+                          env={**__import__("os").environ, "BLENDER_USER_RESOURCES": str(tmp_path)}, timeout=300)
+    assert "ENABLED []" in done.stdout, done.stdout[-2000:] + done.stderr[-2000:]
+    reason = {"3.11": "doesn't meet the minimum supported version (5.1.0)",
+              "3.13": "must be less than the maximum version (5.1.0)"}[here]
+    assert reason in done.stdout + done.stderr, done.stdout[-2000:] + done.stderr[-2000:]
+    assert not (tmp_path / "extensions" / "user_default" / "goral").exists()
+
+
+def test_every_platform_and_python_finds_a_wheel_of_every_pin():
+    """The build's own search (pip, metadata only) for all four platforms and both Pythons, so
+    a pin without a wheel somewhere fails here rather than in a release."""
+    done = subprocess.run([sys.executable, str(ROOT / "packaging" / "extension.py"), "--resolve-only"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "8 of 8 platform and Python locks resolve" in done.stdout
+
+
+def test_the_lock_holds_every_dependency_its_wheels_declare_for_each_platform_and_python():
+    """Blender installs the listed wheels and nothing they ask for: each pin's own
+    requirements (as this environment's installed copy declares them, for the markers of
+    every platform and Python) are pinned too, are Blender's (numpy), or are among those
+    left out by name (wheels.NOT_BUNDLED), which the installed extension's bake shows unused."""
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    sys.path.insert(0, str(ROOT / "packaging"))
+    import wheels
+
+    missing = set()
+    for platform in wheels.PLATFORMS:
+        for python in wheels.PYTHONS:
+            pinned = {canonicalize_name(pin.split("==")[0]) for pin in wheels.pins_for(platform, python)}
+            for name in pinned:
+                try:
+                    declared = metadata.requires(name) or []
+                except metadata.PackageNotFoundError:
+                    continue                        # not installed on this Python (3.11-only ones)
+                for text in declared:
+                    need = Requirement(text)
+                    environment = {**wheels.environment(platform, python), "extra": ""}
+                    if need.marker is not None and not need.marker.evaluate(environment):
+                        continue
+                    if canonicalize_name(need.name) not in pinned | {"numpy"} | set(wheels.NOT_BUNDLED):
+                        missing.add((platform, python.version, name, need.name))
+    assert not missing, sorted(missing)
+
+
+def test_every_platform_s_lock_holds_the_base_lock_s_pins_or_a_fallback_it_explains():
+    sys.path.insert(0, str(ROOT / "packaging"))
+    import wheels
+
+    for platform in wheels.PLATFORMS:
+        lines = wheels.lock_path(platform).read_text().splitlines()
+        for python in wheels.PYTHONS:
+            resolved = dict(pin.split("==") for pin in wheels.pins_for(platform, python))
+            pinned = dict(pin.split("==") for pin in wheels.pins_for(platform, python, wheels.BASE_LOCK))
+            assert {n.lower() for n in resolved} == {n.lower() for n in pinned}, (platform, python)
+            for name, version in pinned.items():
+                got = next(v for n, v in resolved.items() if n.lower() == name.lower())
+                if got != version:
+                    line = next(line for line in lines if line.lower().startswith(f"{name.lower()}=={got}"))
+                    assert f"{version} has no wheel for {platform}" in line, line
 
 
 def test_install_from_disk_enable_bake_disable_remove_leaves_nothing(extension_zip, tmp_path):
@@ -99,18 +235,22 @@ def test_install_from_disk_enable_bake_disable_remove_leaves_nothing(extension_z
     user = tmp_path / "user"
     user.mkdir()
     env = {**__import__("os").environ, "BLENDER_USER_RESOURCES": str(user)}
-    done = subprocess.run([sys.executable, "-P", "-c", CHILD, str(extension_zip), str(scene)], capture_output=True,
+    done = subprocess.run([sys.executable, "-P", "-c", CHILD, str(extension_zip), str(scene),
+                           ",".join(sorted(BLENDER_SHIPS))], capture_output=True,
                           text=True, cwd=tmp_path, env=env, timeout=600)
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     assert done.returncode == 0 and lines, done.stdout[-3000:] + done.stderr[-3000:]
     found = json.loads(lines[-1][len("RESULT "):])
     assert found["install"] == ["FINISHED"] and found["enabled"] == ["bl_ext.user_default.goral"]
-    assert found["bake"] == ["FINISHED"] and found["farm_bake"] == ["FINISHED"]
+    assert found["bake"] == ["FINISHED"] and found["farm_bake"] == ["FINISHED"] and found["test_farm"] == ["FINISHED"]
     # Local workers import the installed extension under the name goral, not the development copy.
     assert found["worker_goral"] == str(user / "extensions" / "user_default" / "goral" / "__init__.py")
     assert set(found["coloured"]) >= {"Floor", "Ceiling", "Tall Block", "Short Block"}
-    for module in ("embreex", "dask", "distributed", "cryptography", "numba", "scipy", "threadpoolctl"):
+    for module in ("embreex", "dask", "distributed", "cryptography", "numba", "threadpoolctl"):
         assert module in found["wheels"], module                       # what Blender installed
+    assert "scipy" not in found["wheels"]
+    # Baking here and on a local farm imported nothing but the wheels, Blender and what it ships.
+    assert set(found["from_the_environment"]) <= BLENDER_SHIPS, found["from_the_environment"]
     assert found["uninstall"] == ["FINISHED"]
     assert found["left"] == {"scene_property": False, "classes": [], "addons": [], "handlers": [], "finders": [],
                              "files": False, "processes": 0}
