@@ -550,7 +550,8 @@ def _box(size, location, material, collection=None):
     return obj
 
 
-def test_a_living_room_made_with_operators_matches_the_diffuse_part_of_cycles(tmp_path, cache):
+def living_room() -> bpy.types.Scene:
+    """A room of default materials built with operators: instanced sofas, arrayed legs, a textured rug."""
     scene = blends.empty_scene()
     scene.render.resolution_x, scene.render.resolution_y = 96, 72
     room = _box((5.0, 4.0, 2.6), (0.0, 0.0, 1.3), _default("Wall Paint", (0.75, 0.72, 0.68)))
@@ -597,6 +598,11 @@ def test_a_living_room_made_with_operators_matches_the_diffuse_part_of_cycles(tm
     lamp(scene, "SPOT", 80.0, (-2.0, -1.6, 2.2), (-0.8, -0.4, 0.9), spot_size=math.radians(60))
     blends.world(scene)
     blends.aim(blends.camera(scene, location=(2.3, -1.8, 1.5)), (-0.5, 0.6, 0.6)).data.lens = 18.0
+    return scene
+
+
+def test_a_living_room_made_with_operators_matches_the_diffuse_part_of_cycles(tmp_path, cache):
+    living_room()
     # The rug's colour grid (letters, lines) seen at a grazing angle puts hundreds of texels
     # in each of its ~115 pixels: at medium's 2 × 2 samples a pixel their mean over the rug
     # came out 6–9 % off in green, the same way in every run (the camera's samples are
