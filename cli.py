@@ -14,12 +14,13 @@ from pathlib import Path
 from . import __version__
 from .core.errors import FarmError, GoralError
 from .progress import ProgressPrinter, say
+from .core.check import tolerances
 
 EXIT_OK = 0
 EXIT_USAGE = 2
 EXIT_FARM = 3
+EXIT_DRIFTED = 4               # goral check: a bake changed past its tolerance
 EXIT_INTERRUPTED = 130
-MAX_FRAME = 1_048_574           # Blender's MAXFRAME
 EXIT_TERMINATED = 143          # 128 + SIGTERM, as a shell reports a process it ended
 EXIT_HUNG_UP = 129             # 128 + SIGHUP
 
@@ -183,11 +184,22 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--render", type=Path, action="append", default=[], metavar="PATH",
                         help="also render the scene camera: .exr writes linear radiance, .png the "
                         "display image through the scene's view transform; may be repeated")
+    _settings_arguments(parser)
+    _running_arguments(parser)
+    parser.add_argument("--bake-copies", action="store_true",
+                        help="instead of colouring the original meshes, write the baked geometry at full "
+                        "detail into a 'Goral Baked' collection and hide the originals from render")
+    parser.add_argument("--report", type=Path, metavar="REPORT.json", help="write a JSON report on success")
+    _log_arguments(parser)
+
+
+def _settings_arguments(parser: argparse.ArgumentParser) -> None:
+    """What a bake computes: the settings its report records, which `goral check` repeats."""
     parser.add_argument("--resolution", type=_resolution, metavar="WxH",
                         help="render size (default: the scene's render settings)")
     parser.add_argument("--quality", choices=("draft", "medium", "high"), default="medium",
                         help="sets patch size, form-factor samples, solver tolerance and anti-aliasing; "
-                        "the flags below override it (default: %(default)s)")
+                        "the flags below override it (default: medium)")
     parser.add_argument("--patch-size", type=float, metavar="METRES",
                         help="largest patch edge in world metres, after the scene's unit scale "
                         "(default: from --quality, 1/24 of the scene's diagonal for medium)")
@@ -196,7 +208,7 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", choices=("auto", "dense", "sparse"), default="auto",
                         help="light transport: dense is the full form-factor matrix (n² memory), sparse "
                         "samples each row with rays (memory and time about linear in the scene); auto "
-                        "chooses from the patch count and the memory budget (default: %(default)s)")
+                        "chooses from the patch count and the memory budget (default: auto)")
     parser.add_argument("--rays", type=int, metavar="N",
                         help="rays per patch of the sparse method (default: from --quality, 256 for medium)")
     parser.add_argument("--gather-rays", type=int, metavar="N",
@@ -207,15 +219,19 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
                         "2×2 and the bake runs again on them (default: from --quality, 1 for medium)")
     parser.add_argument("--element-budget", type=int, metavar="N",
                         help="most elements (patches) refinement may make (default: 4× the initial patches)")
+    parser.add_argument("--form-factors", choices=("analytic", "hemisphere"), default="analytic",
+                        help="form-factor method of the dense method (default: analytic)")
+    parser.add_argument("--solver", choices=("lu", "jacobi", "gauss_seidel", "progressive"),
+                        help="radiosity solver of the dense method (default: lu; sparse uses jacobi)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of every job (default: 0)")
+    parser.add_argument("--frame", type=int, help="frame to bake (default: the scene's current frame)")
+
+
+def _running_arguments(parser: argparse.ArgumentParser) -> None:
+    """Where and how a bake runs, which never changes what it computes."""
     parser.add_argument("--memory-budget", type=_size, metavar="SIZE",
                         help="memory the bake may take, e.g. 4GiB or 800MiB; a bigger bake is refused "
                         "before it starts (default: half of the memory free now)")
-    parser.add_argument("--form-factors", choices=("analytic", "hemisphere"), default="analytic",
-                        help="form-factor method of the dense method (default: %(default)s)")
-    parser.add_argument("--solver", choices=("lu", "jacobi", "gauss_seidel", "progressive"),
-                        help="radiosity solver of the dense method (default: lu; sparse uses jacobi)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed of every job (default: %(default)s)")
-    parser.add_argument("--frame", type=int, help="frame to bake (default: the scene's current frame)")
     cache = parser.add_mutually_exclusive_group()
     cache.add_argument("--cache", type=Path, metavar="DIR",
                        help="form-factor cache folder (default: the per-user cache, see 'goral cache --info')")
@@ -236,19 +252,15 @@ def _bake_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run the scene's Python drivers and scripts, as 'blender --enable-autoexec' does: "
                         "only for files you trust (default: off, and drivers that need Python keep their saved "
                         "values, with a warning)")
-    parser.add_argument("--bake-copies", action="store_true",
-                        help="instead of colouring the original meshes, write the baked geometry at full "
-                        "detail into a 'Goral Baked' collection and hide the originals from render")
-    parser.add_argument("--report", type=Path, metavar="REPORT.json", help="write a JSON report on success")
+
+
+def _log_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress, only warnings and errors")
     parser.add_argument("--verbose", action="store_true", help="also show the farm's (Dask's) own log lines")
 
 
-def _run_bake(args: argparse.Namespace) -> int:
-    from .progress import quiet_stdout
-
-    with quiet_stdout(args.quiet):              # bpy's import prints "Using config from OCIO: …" when $OCIO is set
-        from .addon.headless import BakeOptions, bake_file
+def _start_baking(args: argparse.Namespace) -> None:
+    """Set this process up to bake: freed memory kept, stop signals unwinding the bake."""
     from .farm.services import keep_freed_memory
 
     keep_freed_memory()  # this process does the in-process stages
@@ -263,40 +275,109 @@ def _run_bake(args: argparse.Namespace) -> int:
 
     session.quiet_logs = not args.verbose
 
-    if args.aa is not None and args.aa < 1:
-        raise GoralError(f"--aa must be at least 1, got {args.aa}")
-    if args.patch_size is not None and not args.patch_size > 0:
-        raise GoralError(f"--patch-size must be a positive number of metres, got {args.patch_size}")
-    for flag, value, least in (("--rays", args.rays, 1), ("--gather-rays", args.gather_rays, 0),
-                               ("--refine", args.refine, 0), ("--element-budget", args.element_budget, 1),
-                               ("--workers", args.workers, 0), ("--seed", args.seed, 0)):
-        if value is not None and value < least:
-            raise GoralError(f"{flag} must be at least {least}, got {value}")
-    if not args.timeout > 0:
-        raise GoralError(f"--timeout must be more than 0 seconds, got {args.timeout}")
-    if args.frame is not None and abs(args.frame) > MAX_FRAME:
-        raise GoralError(f"--frame must be between -{MAX_FRAME} and {MAX_FRAME} (Blender's frame range), "
-                         f"got {args.frame}")
-    args.scheduler = _bake_scheduler(args.scheduler, args.tls_dir)
+
+def _running_options(args: argparse.Namespace) -> dict:
+    """BakeOptions fields of where and how the bake runs (_running_arguments)."""
+    return dict(cache=args.cache, use_cache=not args.no_cache, autoexec=args.enable_autoexec,
+                scheduler=_bake_scheduler(args.scheduler, args.tls_dir), workers=args.workers,
+                tls_dir=args.tls_dir, timeout=args.timeout, on_farm_loss=args.on_farm_loss, quiet=args.quiet,
+                memory_budget=args.memory_budget)
+
+
+def _run_bake(args: argparse.Namespace) -> int:
+    from .progress import quiet_stdout
+
+    with quiet_stdout(args.quiet):              # bpy's import prints "Using config from OCIO: …" when $OCIO is set
+        from .addon.headless import BakeOptions, bake_file
+    _start_baking(args)
     options = BakeOptions(input=args.scene, output=args.output, renders=args.render,
                           resolution=args.resolution, quality=args.quality, patch_size=args.patch_size,
                           aa=args.aa, method=args.method, rays=args.rays, gather_rays=args.gather_rays,
-                          memory_budget=args.memory_budget, refine=args.refine,
-                          element_budget=args.element_budget, form_factors=args.form_factors,
-                          solver=args.solver, seed=args.seed,
-                          frame=args.frame, cache=args.cache, use_cache=not args.no_cache, report=args.report,
-                          bake_copies=args.bake_copies, autoexec=args.enable_autoexec, scheduler=args.scheduler,
-                          workers=args.workers,
-                          tls_dir=args.tls_dir, timeout=args.timeout, on_farm_loss=args.on_farm_loss,
-                          quiet=args.quiet)
+                          refine=args.refine, element_budget=args.element_budget, form_factors=args.form_factors,
+                          solver=args.solver, seed=args.seed, frame=args.frame, report=args.report,
+                          bake_copies=args.bake_copies, **_running_options(args))
     progress = ProgressPrinter(quiet=args.quiet)
     report = bake_file(options, progress=progress, warn=progress.warn, started=_process_started())
+    _summary(progress, report)
+    return EXIT_OK
+
+
+def _summary(progress: ProgressPrinter, report: dict) -> None:
+    """A bake's last two lines: what it made, and where its time went."""
     progress.note(f"baked {report['patches']} patches ({report['method']}), {report['rays']} rays; form-factor cache "
                   f"{report['form_factor_cache']}; solve {report['solver']['method']} residual "
                   f"{report['solver']['residual']:.1e}")
     progress.note("time: " + ", ".join(f"{stage.replace('_', ' ')} {seconds:.1f} s"
                                        for stage, seconds in report["stages"].items() if seconds >= 0.05))
-    return EXIT_OK
+
+
+def _check_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", type=Path, metavar="SCENE.blend", help="the Blender scene to check")
+    parser.add_argument("--baseline", type=Path, required=True, metavar="BASELINE.json",
+                        help="the report of an earlier bake ('goral bake --report', or --update here); "
+                        "a render it lists (an .exr, relative to it) is compared too")
+    parser.add_argument("--update", action="store_true",
+                        help="write BASELINE.json and its render BASELINE.exr from this bake instead of "
+                        "comparing (exit 0); the bake settings below apply, over the old baseline's")
+    parser.add_argument("--no-render", action="store_true",
+                        help="with --update: a baseline without a render (a scene with no camera)")
+    parser.add_argument("--tolerance", type=_limit(tolerances.object_limit), action="append", default=[],
+                        metavar="LIMIT|OBJECT=LIMIT",
+                        help="largest relative change of an object's mean radiance in any band, e.g. 0.02 "
+                        "or 2%%; OBJECT=LIMIT is one object's own; repeatable")
+    parser.add_argument("--image-tolerance", type=_limit(tolerances.image_limit), action="append", default=[],
+                        metavar="pixels=LIMIT|blocks=LIMIT",
+                        help="limits of the render: pixels, the mean over its pixels of their relative L1 "
+                        "change; blocks, the same over the means of the blocks of an 8×8 grid, where pixel "
+                        "noise cancels; repeatable. Both tolerances default to the baseline's quality's, above the "
+                        f"noise measured between seeds (docs/ci.md): {tolerances.defaults_text().replace('%', '%%')}")
+    parser.add_argument("--junit", type=Path, metavar="REPORT.xml",
+                        help="write a JUnit XML report: a testcase per object and one for the render")
+    parser.add_argument("--diff", type=Path, metavar="DIFF.png",
+                        help="write the baseline render, the new one and a heat map of their change, side by side")
+    settings = parser.add_argument_group(
+        "bake settings", "a check bakes with the baseline's settings and takes only --seed (bake-to-bake "
+        "noise must pass: docs/ci.md); --update takes them all, over the old baseline's")
+    _settings_arguments(settings)
+    # None: not given, so the baseline's setting holds (the help says bake's defaults).
+    parser.set_defaults(quality=None, method=None, form_factors=None, seed=None)
+    _running_arguments(parser)
+    _log_arguments(parser)
+
+
+def _limit(parse: Callable[[str], tuple]) -> Callable[[str], tuple]:
+    """An argparse type of a tolerances parser: its message as the usage error."""
+    def parsed(text: str) -> tuple:
+        try:
+            return parse(text)
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+
+    return parsed
+
+
+def _run_check(args: argparse.Namespace) -> int:
+    from .progress import quiet_stdout
+
+    with quiet_stdout(args.quiet):
+        from .addon.checking import CheckOptions, check_file
+    from .core.check.baseline import SETTINGS
+
+    _start_baking(args)
+    given = {key: getattr(args, key) for key in SETTINGS}
+    limits = tolerances.tolerances(args.tolerance, args.image_tolerance)
+    options = CheckOptions(scene=args.scene, baseline=args.baseline, update=args.update, given=given,
+                           render=not args.no_render, limits=limits, junit=args.junit, diff=args.diff)
+    progress = ProgressPrinter(quiet=args.quiet)
+    outcome = check_file(options, _running_options(args), progress=progress, warn=progress.warn,
+                         started=_process_started())
+    _summary(progress, outcome.report)
+    if args.update:
+        print(f"wrote the baseline {args.baseline}" + (f" and its render {outcome.render}" if outcome.render else ""))
+        return EXIT_OK
+    for line in outcome.lines():
+        print(line)
+    return EXIT_DRIFTED if outcome.drifted else EXIT_OK
 
 
 def _process_started() -> float | None:
@@ -498,6 +579,12 @@ COMMANDS: tuple[Command, ...] = (
         help="bake a .blend: colour attributes, optional renders and a report",
         add_arguments=_bake_arguments,
         run=_run_bake,
+    ),
+    Command(
+        name="check",
+        help="bake a .blend with a baseline's settings and compare: objects' radiance and the render",
+        add_arguments=_check_arguments,
+        run=_run_check,
     ),
     Command(
         name="cache",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +23,7 @@ from ..core import images, render
 from ..core.cache import FormFactorCache
 from ..core.errors import SceneError
 from ..core.formfactors import FormFactorSettings
+from ..core.check.baseline import SETTINGS
 from .evaluation import as_rendered
 from .export import read_scene
 from .hookup import hooks_lifted, refresh_exports
@@ -78,6 +80,28 @@ class BakeOptions:
     farm_always: bool | None = None                # None: a farm for every stage once --workers or --scheduler is given
     on_farm_loss: str = "local"                    # finish here when the farm is lost, or "fail"
     quiet: bool = False                            # Blender's own lines on stdout kept out too
+
+
+MAX_FRAME = 1_048_574           # Blender's MAXFRAME
+
+
+def check_values(options: BakeOptions) -> None:
+    """Refuse numbers no bake takes, by the flag that gives them (for `goral check`, the
+    baseline's settings give most of them)."""
+    if options.aa is not None and options.aa < 1:
+        raise UsageError(f"--aa must be at least 1, got {options.aa}")
+    if options.patch_size is not None and not options.patch_size > 0:
+        raise UsageError(f"--patch-size must be a positive number of metres, got {options.patch_size}")
+    for key, least in (("rays", 1), ("gather_rays", 0), ("refine", 0), ("element_budget", 1), ("workers", 0),
+                       ("seed", 0)):
+        value = getattr(options, key)
+        if value is not None and value < least:
+            raise UsageError(f"--{key.replace('_', '-')} must be at least {least}, got {value}")
+    if not options.timeout > 0:
+        raise UsageError(f"--timeout must be more than 0 seconds, got {options.timeout}")
+    if options.frame is not None and abs(options.frame) > MAX_FRAME:
+        raise UsageError(f"--frame must be between -{MAX_FRAME} and {MAX_FRAME} (Blender's frame range), "
+                         f"got {options.frame}")
 
 
 def check_paths(options: BakeOptions) -> Path:
@@ -168,6 +192,7 @@ def bake_file(options: BakeOptions, progress=None, warn=print, started: float | 
     ``started`` is when the process began (``time.time()``): the report's "start" stage
     is the time until here (Python, bpy and Goral's imports)."""
     seconds = {"start": 0.0 if started is None else max(0.0, time.time() - started)}
+    check_values(options)
     output = check_paths(options)
     clock = time.perf_counter()
     with quiet_stdout(options.quiet):    # Blender's "Read blend: …"
@@ -234,6 +259,9 @@ def bake_file(options: BakeOptions, progress=None, warn=print, started: float | 
     for message in warnings:
         warn(message)
     report = _report(result, exported, seconds, scene.unit_settings.scale_length)
+    report["settings"] = recorded_settings(options, image)
+    if options.report is not None:          # where `goral check` finds them, wherever it runs
+        report["renders"] = [_relative(path, options.report.parent) for path in options.renders]
     if farm is not None:                  # where the jobs ran, and each measured choice
         report["farm"] = {"started": bool(run.started), "started_for": run.started_for,
                           "decisions": run.decisions}
@@ -323,6 +351,26 @@ def _report(result, exported, seconds: dict, unit_scale: float) -> dict:
         "skipped_faces": result.checked.skipped_faces,
         "objects": objects,
     }
+
+
+def recorded_settings(options: BakeOptions, image) -> dict:
+    """What the bake was asked for, as `goral check` bakes it again (core/check/baseline.py):
+    None where the scene or the preset decided; the resolution as rendered."""
+    settings = {key: getattr(options, key) for key in SETTINGS}
+    if image is not None:
+        settings["resolution"] = [image.shape[1], image.shape[0]]
+    elif options.resolution is not None:
+        settings["resolution"] = list(options.resolution)
+    return settings
+
+
+def _relative(path: Path, folder: Path) -> str:
+    """``path`` relative to ``folder``, with forward slashes (a baseline made on Windows
+    is read on Linux); absolute where there is no relative path (another drive)."""
+    try:
+        return Path(os.path.relpath(path.absolute(), folder.absolute())).as_posix()
+    except ValueError:
+        return path.absolute().as_posix()
 
 
 def _write_outputs(output: Path, options: BakeOptions, image, view: dict, report: dict) -> None:
