@@ -3,7 +3,11 @@
 render's tiles, image and samples), and sizes refused before anything is allocated."""
 
 import dataclasses
+import json
+import os
 import re
+import subprocess
+import sys
 import time
 import tracemalloc
 from pathlib import Path
@@ -42,27 +46,41 @@ def test_the_estimate_covers_a_dense_bake_s_peak_without_doubling_it(solver, com
     assert peak <= estimate <= 2 * peak, (peak / 2 ** 20, estimate / 2 ** 20)
 
 
-def _process_peak_above_now(work) -> int:
-    """Bytes the process's resident high-water mark rose by during ``work()`` (Linux):
-    it sees what C libraries allocate with malloc, which tracemalloc does not."""
-    def status(key):
-        with open("/proc/self/status") as lines:
-            return next(int(line.split()[1]) * 1024 for line in lines if line.startswith(key))
-    with open("/proc/self/clear_refs", "w") as reset:
-        reset.write("5")                              # the high-water mark restarts from now
-    start = status("VmRSS")
-    work()
-    return status("VmHWM") - start
+# In a process of its own: one that has run other tests holds freed pages the solve reuses,
+# and its resident high-water mark would not rise.
+LU_PEAK = r"""
+import json
+from goral.core import methods
+from goral.core.bake import BakeSettings, bake
+from goral.core.formfactors import FormFactorSettings
+from goral.core.samples import cornell_box
+
+def status(key):
+    with open("/proc/self/status") as lines:
+        return next(int(line.split()[1]) * 1024 for line in lines if line.startswith(key))
+
+bake(cornell_box(), BakeSettings(patch_size=0.25, method="dense", gather_rays=0))   # kernels loaded
+settings = BakeSettings(patch_size=0.035, method="dense", solver="lu", gather_rays=0,
+                        form_factors=FormFactorSettings(samples=1), tolerance=1e-4)
+with open("/proc/self/clear_refs", "w") as reset:
+    reset.write("5")                              # the high-water mark restarts from here
+start = status("VmRSS")
+patches = len(bake(cornell_box(), settings).patches)
+print(json.dumps({"peak": status("VmHWM") - start, "patches": patches,
+                  "estimate": methods.estimate("dense", patches, settings.form_factors, 0, "lu")}))
+"""
 
 
 @pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="needs Linux's /proc")
 def test_the_lu_estimate_covers_its_peak_and_the_copy_numpy_s_lapack_factorises_without_doubling_it():
-    settings = BakeSettings(patch_size=0.035, method="dense", solver="lu", gather_rays=0,
-                            form_factors=FormFactorSettings(samples=1), tolerance=1e-4)
-    patches = len(bake(cornell_box(), settings).patches)      # compiled kernels and pages warm
-    peak = _process_peak_above_now(lambda: bake(cornell_box(), settings))
-    estimate = methods.estimate("dense", patches, settings.form_factors, 0, "lu")
-    assert patches > 1500
+    """The resident peak sees what LAPACK allocates itself (numpy's gesv factorises a copy
+    of each band's system), which tracemalloc does not."""
+    done = subprocess.run([sys.executable, "-P", "-c", LU_PEAK], capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[3])})
+    assert done.returncode == 0, done.stderr[-2000:]
+    found = json.loads(done.stdout.strip().splitlines()[-1])
+    peak, estimate = found["peak"], found["estimate"]
+    assert found["patches"] > 1500
     assert peak <= estimate <= 2 * peak, (peak / 2 ** 20, estimate / 2 ** 20)
 
 
