@@ -49,13 +49,21 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
             distance = np.linalg.norm(offset, axis=1)
             towards = offset / np.maximum(distance, 1e-300)[:, None]
             cosine = np.einsum("kd,kd->k", normals, towards)
+            size = lamps.radius[index]
+            disk = bool(size > 0 and lamps.soft_falloff[index] and rng is not None and geometry is not None)
+            if disk:
+                # Soft falloff: Cycles' disk facing the point; _soft_visibility takes the
+                # receiver's cosine at each of its samples, so a face the disk straddles
+                # the horizon of is lit by the part above it (a lamp's stem under its bulb).
+                cosine = np.where(cosine > -size / np.hypot(distance, size), 1.0, 0.0)
+            elif size > 0:
+                cosine = sphere_cosine(cosine, size / np.maximum(distance, 1e-300))
             value = np.maximum(cosine, 0.0) / (4 * np.pi * np.maximum(distance, 1e-300) ** 2)
             if lamps.soft_falloff[index] and lamps.radius[index] > 0:
                 value *= distance ** 2 / (distance ** 2 + lamps.radius[index] ** 2)
             if kind == "spot":
                 value *= spot_falloff(-towards @ lamps.direction[index],
                                       lamps.spot_size[index], lamps.spot_blend[index])
-            size = lamps.radius[index]
         if skip is not None:
             value = np.where(skip[:, index], 0.0, value)
         lit = np.flatnonzero(value > 0)
@@ -63,7 +71,7 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
             if size > 0 and rng is not None:
                 value[lit] *= _soft_visibility(geometry, origins[lit], normals[lit], towards[lit],
                                                None if kind == "sun" else lamps.position[index], size,
-                                               rng, shadow_rays)
+                                               rng, shadow_rays, disk=kind != "sun" and disk)
             elif kind == "sun":
                 value[lit] *= ~geometry.tracer.occluded_towards(origins[lit], towards[lit])
             else:
@@ -73,11 +81,40 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
     return total
 
 
-def _soft_visibility(geometry, origins, normals, towards, position, size, rng, shadow_rays) -> np.ndarray:
+def sphere_cosine(cosine: np.ndarray, sine: np.ndarray) -> np.ndarray:
+    """The cosine factor of a sphere lamp's irradiance, (k,): E = P/(4πd²) × this.
+
+    A sphere of angular radius σ (sin σ = radius / distance) fully above a receiver's
+    horizon lights it as a point at its centre does, by cos θ; one that straddles the
+    horizon lights it by the part still above, the exact integral of the cosine over the
+    visible part of its disc (which Cycles' sphere lights give and the centre's cosine,
+    0 at a lamp's stem just under its bulb, misses); one below, not at all."""
+    sine2 = np.minimum(np.asarray(sine, float) ** 2, 1.0)
+    cosine = np.clip(cosine, -1.0, 1.0)
+    straddles = cosine ** 2 <= sine2
+    result = np.maximum(cosine, 0.0)
+    if straddles.any():
+        c, s2 = cosine[straddles], np.broadcast_to(sine2, cosine.shape)[straddles]
+        sin_theta = np.sqrt(np.maximum(1.0 - c * c, 1e-300))
+        x = np.sqrt(np.maximum(1.0 / s2 - 1.0, 0.0))             # cot σ
+        y = np.clip(-x * c / sin_theta, -1.0, 1.0)
+        root = sin_theta * np.sqrt(1.0 - y * y)
+        clipped = ((c * np.arccos(y) - x * root) * s2 + np.arctan2(root, x)) / (np.pi * s2)
+        result[straddles] = np.maximum(clipped, 0.0)
+    return result
+
+
+def _soft_visibility(geometry, origins, normals, towards, position, size, rng, shadow_rays,
+                     disk: bool = False) -> np.ndarray:
     """Share of a sized lamp seen from each origin, (k,): rays to stratified points of a
     disk across the line of sight, of radius ``size`` round ``position`` (a point or spot),
     or in directions through a disk of radius ``size`` at unit distance (a sun, position
-    None), each weighted by the receiver's cosine to it."""
+    None), each weighted by the receiver's cosine to it.
+
+    With ``disk``, the light of that disk itself (a soft-falloff lamp, Cycles' disk facing
+    the point) over the centre's cosine-free soft-falloff light: the mean over its samples
+    of cos·d/ρ³ (the receiver's cosine at each, the disk's own d/ρ, the inverse square),
+    times d² + r², which is 1 for an open face square to it."""
     k = len(origins)
     per_axis = max(1, int(round(np.sqrt(shadow_rays))))
     uv = shuffled_strata(k, per_axis, rng)                                  # (k, s, 2)
@@ -96,6 +133,11 @@ def _soft_visibility(geometry, origins, normals, towards, position, size, rng, s
         directions /= np.maximum(np.linalg.norm(directions, axis=2, keepdims=True), 1e-300)
         blocked = geometry.tracer.occluded(sources, targets.reshape(-1, 3)).reshape(k, -1)
     weight = np.maximum(np.einsum("ksd,kd->ks", directions, normals), 0.0)
+    if disk:
+        centre = np.sum((position - origins) ** 2, axis=1)[:, None]
+        squared = np.sum((targets - origins[:, None]) ** 2, axis=2)
+        falloff = np.sqrt(centre) * (centre + size ** 2) / np.maximum(squared, 1e-300) ** 1.5
+        return (weight * ~blocked * falloff).mean(axis=1)
     total = weight.sum(axis=1)
     return np.where(total > 0, (weight * ~blocked).sum(axis=1) / np.maximum(total, 1e-300), 1.0)
 

@@ -289,3 +289,25 @@ def test_wide_lamps_are_integrated_at_the_sample_points_as_before(lamp):
     normals = np.tile(UP, (points.shape[0] * points.shape[1], 1))
     at_points = lamp_irradiance(lamps, points.reshape(-1, 3), normals).reshape(points.shape)
     np.testing.assert_allclose(result.direct, at_points.mean(axis=1), rtol=1e-12)
+
+
+@pytest.mark.parametrize("theta", [0.3, 1.2, 1.5, np.pi / 2, 1.7, 1.9, 2.2])
+@pytest.mark.parametrize("sigma", [0.2, 0.6])
+def test_a_sphere_lamp_across_the_horizon_gives_the_cosine_integral_over_its_visible_part(theta, sigma):
+    """E·4πd²/P for a sphere of angular radius σ whose centre is θ from the normal, against
+    a Monte Carlo integral of max(cos, 0) over its cap of directions, normalised so a
+    sphere above the horizon gives cos θ (the point's law): the part above lights a face
+    that the centre's cosine, 0 past 90°, leaves dark."""
+    from goral.core.lighting import sphere_cosine
+
+    rng = np.random.default_rng(7)
+    u, v = rng.random((2, 400_000))
+    ct = 1 - u * (1 - np.cos(sigma))
+    st = np.sqrt(1 - ct * ct)
+    z = -np.sin(theta) * st * np.cos(2 * np.pi * v) + np.cos(theta) * ct      # the cap turned by θ
+    cap = 2 * np.pi * (1 - np.cos(sigma))
+    expected = np.maximum(z, 0).mean() * cap / (np.pi * np.sin(sigma) ** 2)
+    found = sphere_cosine(np.array([np.cos(theta)]), np.array([np.sin(sigma)]))[0]
+    assert found == pytest.approx(expected, abs=1.5e-3)
+    if theta + sigma < np.pi / 2:
+        assert found == pytest.approx(np.cos(theta), rel=1e-12)
