@@ -36,6 +36,15 @@ from .writeback import backlit_warnings, write_back, write_copies
 # preset suits a room and a tabletop alike; --patch-size gives metres instead.
 # samples: analytic points per patch edge (dense); rays: per patch (sparse); gather:
 # rays per shading node of the final gather; refine: rounds of adaptive refinement.
+# A preset's patch size (not one named with --patch-size, which is the artist's own) cuts
+# a face's side longer than half a patch in two (core/patches.py ``pieces``): small
+# objects' faces (a box on a shelf) are then never one patch whose nodes all sit on its
+# rim. +3.6 % patches and +3 % time on the furnished room.
+SPLIT_OVER = 0.5
+
+
+def split_over(named_patch_size) -> float:
+    return 0.0 if named_patch_size else SPLIT_OVER
 QUALITY = {
     "draft": {"patch_fraction": 1 / 12, "samples": 1, "rays": 64, "gather": 64, "refine": 0,
               "tolerance": 1e-3, "aa": 1},
@@ -157,7 +166,7 @@ def check_size(depsgraph, options: BakeOptions) -> None:
         return                                         # coordinates not finite: the export names them
 
     def count_at(size: float) -> float:                # patches at a patch size in metres
-        return sizes.count(size / unit)
+        return sizes.count(size / unit, split_over(options.patch_size))
 
     render = None
     if options.renders:
@@ -307,7 +316,9 @@ def bake_settings(options: BakeOptions, scene, unit_scale: float):
     ff = FormFactorSettings(method=options.form_factors, samples=preset["samples"],
                             rays=options.rays or preset["rays"], seed=options.seed)
     gather_rays = preset["gather"] if options.gather_rays is None else options.gather_rays
-    settings = core_bake.BakeSettings(patch_size=patch_size, method=options.method, form_factors=ff,
+    settings = core_bake.BakeSettings(patch_size=patch_size, split_over=split_over(options.patch_size),
+                                      method=options.method,
+                                      form_factors=ff,
                                       solver=options.solver, tolerance=preset["tolerance"],
                                       gather_rays=gather_rays, memory_budget=options.memory_budget,
                                       refine_passes=preset["refine"] if options.refine is None else options.refine,

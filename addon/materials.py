@@ -25,7 +25,7 @@ class Surface:
     fallback: bool = False    # the node setup was not understood
     not_diffuse: bool = False  # transmissive: what it transmits is lost
     approximate: bool = False  # a layer's input is driven by nodes: its value there is used
-    two_sided: bool = True    # Backface Culling on: the back is not a surface (a room's outside)
+    two_sided: bool = True    # Backface Culling on: the back is not a surface (a room's outside), unless it emits
     layer: Layer | None = None  # specular layer, metal and coat over the base (core/layers.py)
     painted: str | None = None  # the base colour is this Color Attribute ("": the render one)
     sampling: tuple = ("Linear", "REPEAT")  # the Image Texture node's interpolation, extension
@@ -34,6 +34,17 @@ class Surface:
     # and whether the emission is node-driven.
     cycles_colour: tuple | None = None
     cycles_emission: bool = False
+
+
+def two_sided(material: bpy.types.Material, surface: Surface | None = None) -> bool:
+    """Whether a material's faces have a back surface: unless Backface Culling is on, and
+    then still if it emits. Culling is a viewport setting Cycles ignores, and an emissive
+    face's back emits and reflects there (a window quad 1 cm before a wall lit the gap and
+    the room through its back); a culled face that does not emit is a room's outside."""
+    if not material.use_backface_culling:
+        return True
+    surface = surface or _read_material(material)
+    return max(surface.emission) > 0 or surface.cycles_emission
 
 
 @dataclass
@@ -52,7 +63,7 @@ class MaterialReader:
             return Surface()
         if material.name not in self.cache:
             surface = _read_material(material)
-            surface.two_sided = not material.use_backface_culling
+            surface.two_sided = two_sided(material, surface)
             if surface.fallback:
                 self.fallbacks.add(material.name)
             if surface.cycles_colour is not None and surface.cycles_colour[0] == "shader":

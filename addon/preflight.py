@@ -14,8 +14,9 @@ from ..core import methods
 from ..core.errors import SceneError, name_list
 from ..core.formfactors import FormFactorSettings
 from ..core.patches import count
+from . import materials
 from .export import MAX_FACE_CORNERS
-from .headless import QUALITY
+from .headless import QUALITY, split_over
 from .lights import hidden_from_render
 from .messages import in_panel_words
 
@@ -108,12 +109,14 @@ def _look(scene, depsgraph) -> Preflight:
     preset = QUALITY[scene.goral.quality.lower()]
     sizes = face_sizes(depsgraph, as_rendered=rendered)
     patch = sizes.patch_size(scene.goral.patch_size or None, preset)
-    counted = sizes.count(patch)
+    split = split_over(scene.goral.patch_size)
+    counted = sizes.count(patch, split)
     patches = int(min(counted, 2**62))
     settings = FormFactorSettings(samples=preset["samples"], rays=preset["rays"])
     try:
         plan = methods.plan("auto", max(counted, 1), settings, gather_rays=preset["gather"],
-                            refine_passes=preset["refine"], count_at=sizes.count, patch_size=patch)
+                            refine_passes=preset["refine"], count_at=lambda size: sizes.count(size, split),
+                            patch_size=patch)
         memory, method = plan.bytes, plan.method
     except SceneError as error:
         memory, method = methods.estimate("sparse", counted, settings, preset["gather"]), "sparse"
@@ -269,14 +272,15 @@ class FaceSizes:
         the diagonal."""
         return asked if asked else self.diagonal * preset["patch_fraction"]
 
-    def count(self, patch_size: float) -> float:
+    def count(self, patch_size: float, split_over: float = 0.0) -> float:
         """Patches the bake starts from at ``patch_size``: each face cut as
         core/patches.subdivide cuts it (a quad into a grid of ceil(side / patch size) per
         side, any other face into triangles of k² pieces each, k = ceil(longest edge /
         patch size)), on its sides. The cuts along contacts (core/contacts.py) come on top
         and are not counted. A float: a count past int64 is still one to refuse."""
         patch_size = max(patch_size, 1e-300)
-        return sum(instances * count(scale * along, scale * across, scale * longest, patch_size, sides, sides)
+        return sum(instances * count(scale * along, scale * across, scale * longest, patch_size, sides, sides,
+                                     split_over)
                    for (along, across, longest), scale, sides, instances in self.groups)
 
 
@@ -297,7 +301,7 @@ def face_sizes(depsgraph, as_rendered=None) -> FaceSizes:
         nonlocal faces
         sizes, box = _face_sizes(obj, sizes_of)
         boxes.append(box @ matrix[:3, :3].T + matrix[:3, 3])
-        culled = [slot.material.use_backface_culling for slot in obj.material_slots if slot.material]
+        culled = [not materials.two_sided(slot.material) for slot in obj.material_slots if slot.material]
         # Faces are cut by their lengths in the scene: a scaled instance, by the cube root of its
         # matrix's determinant (exact for a uniform scale).
         scale = round(abs(float(np.linalg.det(matrix[:3, :3]))) ** (1 / 3), 4) / 2 ** levels

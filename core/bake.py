@@ -109,6 +109,8 @@ class BakeSettings:
     Attributes
     ----------
     patch_size : largest patch edge, world metres
+    split_over : a face's side longer than this × patch_size is cut in two at least (0: never;
+        the presets' 0.5, core/patches.py ``pieces``)
     method : light transport, "dense", "sparse" or "auto" (see ``methods``)
     form_factors : how F is computed (and cached); ``sparse`` casts ``rays`` per patch
     solver : "lu", "jacobi", "gauss_seidel" or "progressive" for dense (None: "lu");
@@ -131,6 +133,7 @@ class BakeSettings:
     """
 
     patch_size: float = 0.1
+    split_over: float = 0.0
     method: str = "dense"
     form_factors: FormFactorSettings = field(default_factory=FormFactorSettings)
     solver: str | None = None
@@ -393,7 +396,7 @@ def bake(scene: Scene, settings: BakeSettings = BakeSettings(), run: JobRunner =
         # only their materials are read anew, without subdividing or refining again.
         patches, initial = recoloured(reuse.patches, checked), reuse.elements["initial"]
     else:
-        patches = subdivide(checked, settings.patch_size, settings.memory_budget, progress)
+        patches = subdivide(checked, settings.patch_size, settings.memory_budget, progress, settings.split_over)
         initial = len(patches)
     result = _bake_elements(scene, checked, patches, settings, run, progress, cache, announce, reuse,
                             time.perf_counter() - clock, preview)

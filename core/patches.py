@@ -197,8 +197,9 @@ def _map_square(c: np.ndarray, is_triangle: np.ndarray, uv: np.ndarray) -> np.nd
 
 
 def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = None,
-              progress: Callable[[str, int, int], None] | None = None) -> Patches:
-    """Cut every usable face into patches whose edges are at most about ``patch_size``.
+              progress: Callable[[str, int, int], None] | None = None, split_over: float = 0.0) -> Patches:
+    """Cut every usable face into patches whose edges are at most about ``patch_size``
+    (and a side longer than ``split_over`` × patch_size into two at least, see ``pieces``).
 
     Convex quads become grids of quads, everything else triangles split k×k; patches are
     then cut along the outlines of faces resting on or hanging just off them
@@ -238,10 +239,10 @@ def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = Non
     tris = points[tri_corner]
     longest = _length(tris[..., :3] - tris[:, [1, 2, 0], :3]).max(axis=1)
     sides = np.where(scene.two_sided, 2.0, 1.0)
-    check_count(lambda size: count(along, across, longest, size, sides[quad_faces], sides[tri_face]),
+    check_count(lambda size: count(along, across, longest, size, sides[quad_faces], sides[tri_face], split_over),
                 patch_size, len(quad_faces) + len(np.unique(tri_face)), budget)
-    m = cuts(along, patch_size)
-    n = cuts(across, patch_size)
+    m = cuts(along, patch_size, split_over)
+    n = cuts(across, patch_size, split_over)
     for mm, nn in set(zip(m.tolist(), n.tolist())):
         step()
         chosen = (m == mm) & (n == nn)
@@ -252,7 +253,7 @@ def subdivide(checked: CheckedScene, patch_size: float, budget: int | None = Non
         piece_tri.append(np.zeros(chosen.sum() * mm * nn, bool))
 
     if len(tri_corner):
-        k = cuts(longest, patch_size)
+        k = cuts(longest, patch_size, split_over)
         for kk in np.unique(k):
             step()
             chosen = k == kk
@@ -402,17 +403,18 @@ def _length(x: np.ndarray) -> np.ndarray:
 
 
 def count(along: np.ndarray, across: np.ndarray, longest: np.ndarray, patch_size: float,
-          quad_sides: np.ndarray | float = 1.0, triangle_sides: np.ndarray | float = 1.0) -> float:
+          quad_sides: np.ndarray | float = 1.0, triangle_sides: np.ndarray | float = 1.0,
+          split_over: float = 0.0) -> float:
     """Patches that quads of sides ``along`` × ``across`` and triangles of longest edge
     ``longest`` are cut into at ``patch_size``, each times its sides (2 for two-sided): the
     count of :func:`subdivide` before contacts cut more, in floating point, so a count no
     int64 holds is still a number to refuse. The add-on's pre-flight counts with it too."""
-    def pieces(length):
-        return np.maximum(1.0, np.ceil(np.asarray(length, float) / patch_size - 1e-9))
+    def cut(length):
+        return pieces(length, patch_size, split_over)
 
     with np.errstate(over="ignore"):                      # too many is inf: refused all the same
-        return float((pieces(along) * pieces(across) * quad_sides).sum()
-                     + (pieces(longest) ** 2 * triangle_sides).sum())
+        return float((cut(along) * cut(across) * quad_sides).sum()
+                     + (cut(longest) ** 2 * triangle_sides).sum())
 
 
 def check_count(count_at, patch_size: float, faces: int, budget: int | None = None) -> None:
@@ -441,10 +443,22 @@ def check_count(count_at, patch_size: float, faces: int, budget: int | None = No
                      f"({methods.size_text(budget)}): {fix}")
 
 
-def cuts(length: np.ndarray, patch_size: float) -> np.ndarray:
+def cuts(length: np.ndarray, patch_size: float, split_over: float = 0.0) -> np.ndarray:
     """Pieces a side of ``length`` is cut into: at most about ``patch_size`` each, one at least
-    (the add-on's pre-flight counts patches with it too)."""
-    return np.maximum(1, np.ceil(length / patch_size - 1e-9)).astype(np.int64)
+    (the add-on's pre-flight counts patches with it too); see ``pieces``."""
+    return pieces(length, patch_size, split_over).astype(np.int64)
+
+
+def pieces(length, patch_size: float, split_over: float = 0.0) -> np.ndarray:
+    """``cuts`` in floating point: ceil(length / patch_size), one at least, and two for a
+    side longer than ``split_over`` × patch_size (0: never). The presets split a side over
+    half a patch: a box on a shelf whose front was one patch had its four nodes on its
+    rim, and the shade of the board it stands on never reached them (+4 % on its face)."""
+    length = np.asarray(length, float)
+    counted = np.maximum(1.0, np.ceil(length / patch_size - 1e-9))
+    if split_over > 0:
+        counted = np.where((counted == 1) & (length > split_over * patch_size), 2.0, counted)
+    return counted
 
 
 @lru_cache(maxsize=64)

@@ -49,3 +49,20 @@ def test_a_fold_or_a_sharp_edge_splits_flat_faces():
     for index in middle:
         sharp.data[index].value = True
     assert len(np.unique(surfaces(scene))) == 2                  # split along the marked line
+
+
+def test_backface_culling_makes_faces_one_sided_except_emissive_ones_whose_back_cycles_lights():
+    """Cycles ignores Backface Culling (a viewport setting): an emissive face's back emits
+    and reflects there, so its back stays a surface; a culled face that does not emit has
+    none (a closed room's outside)."""
+    scene = blends.empty_scene()
+    floor = blends.material("Floor")
+    window = blends.material("Window", emission=(1.0, 1.0, 1.0), strength=4.0)
+    for material in (floor, window):
+        material.use_backface_culling = True
+    blends.mesh_object(scene, "Floor", [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [(0, 1, 2, 3)], floor)
+    blends.mesh_object(scene, "Window", [(-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)], [(0, 1, 2, 3)], window)
+    exported = export_scene(scene, bpy.context.evaluated_depsgraph_get()).scene
+    emits = exported.emission.max(axis=1) > 0
+    assert emits.sum() == 1
+    assert exported.two_sided[emits].all() and not exported.two_sided[~emits].any()

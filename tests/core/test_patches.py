@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from goral.core import shading
-from goral.core.patches import subdivide
+from goral.core.patches import count, subdivide
 from goral.core.polygons import newell_normals, triangulate
 from goral.core.scene import Scene, check
 
@@ -97,3 +97,15 @@ def test_painted_faces_interpolate_their_corner_colours():
     assert np.allclose(patches.base[front].mean(axis=0), colours.mean(axis=0))
     corner = patches.albedo(front[:1], np.array([[0, 1, 2]]), np.array([[1.0, 0.0, 0.0]]))
     assert np.allclose(corner, patches.colours[front[0], 0])
+
+
+@pytest.mark.parametrize("split_over, expected", [(0.0, 1), (0.5, 2 * 2), (0.7, 2 * 1)])
+def test_a_side_over_split_over_patch_sizes_is_cut_in_two_and_counted_so(split_over, expected):
+    """A 0.6 × 0.8 box face at patch size 1: one patch, all its nodes on its rim, unless its
+    sides over split_over × 1 are cut in two; the pre-flight's count agrees with the cut."""
+    face = [[0, 0, 0], [0.6, 0, 0], [0.6, 0.8, 0], [0, 0.8, 0]]
+    scene = Scene.from_polygons([face], rho=0.5, emission=1.0, two_sided=False)
+    patches = subdivide(check(scene), 1.0, split_over=split_over)
+    assert len(patches.areas) == expected
+    assert np.isclose(patches.areas.sum(), 0.48)
+    assert count(np.array([0.6]), np.array([0.8]), np.zeros(0), 1.0, split_over=split_over) == expected

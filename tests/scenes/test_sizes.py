@@ -49,9 +49,10 @@ def refused_at_once(tmp_path: Path, *arguments) -> str:
 
 def test_a_patch_size_no_memory_holds_is_refused_at_once_with_the_size_that_fits(tmp_path, furnace):
     line = refused_at_once(tmp_path, furnace, "--patch-size", "1e-6")
-    # The furnace's six 1 m faces, 10⁶ × 10⁶ patches each, 4× that refined (medium).
-    assert re.fullmatch(r"goral: error: 6000000000000 patches by the sparse method need about [\d.,e+]+ TiB "
-                        r"\(refined up to 24000000000000 elements\), more than the memory budget of [\d.]+ GiB: "
+    # The furnace's six 1 m faces, 10⁶ × 10⁶ patches each on both sides (they emit, so their
+    # backs do too, as in Cycles, whatever their Backface Culling), 4× that refined (medium).
+    assert re.fullmatch(r"goral: error: 12000000000000 patches by the sparse method need about [\d.,e+]+ TiB "
+                        r"\(refined up to 48000000000000 elements\), more than the memory budget of [\d.]+ GiB: "
                         r"raise --patch-size to at least [\d.]+, or raise --memory-budget if the machine has "
                         r"the memory", line), line
 
