@@ -336,7 +336,7 @@ def test_bad_scenes_fail_with_one_clear_line_and_write_nothing(tmp_path, build, 
     (["FURNACE", "--memory-budget", "lots"], "goral: error: argument --memory-budget: memory size must look like"),
     (["FURNACE", "--rays", "0"], "goral: error: --rays must be at least 1, got 0"),
     (["FURNACE", "--method", "dense", "--solver", "lu", "--patch-size", "0.01", "--memory-budget", "1GiB"],
-     "goral: error: 60000 patches by the dense method need about"),  # ≥ 28 bytes × 60000² ≈ 94 GiB
+     "goral: error: 120000 patches by the dense method need about"),  # both sides (they emit): TiBs
     (["FURNACE", "--method", "sparse", "--solver", "lu"], "goral: error: the sparse method solves by Jacobi"),
     (["FURNACE", "--render", "v.png", "--resolution", "0x0"], "goral: error: argument --resolution: resolution "
                                                               "must be at least 1x1"),
