@@ -59,8 +59,8 @@ def lamp_irradiance(lamps: Lamps, points: np.ndarray, normals: np.ndarray,
             elif size > 0:
                 cosine = sphere_cosine(cosine, size / np.maximum(distance, 1e-300))
             value = np.maximum(cosine, 0.0) / (4 * np.pi * np.maximum(distance, 1e-300) ** 2)
-            if lamps.soft_falloff[index] and lamps.radius[index] > 0:
-                value *= distance ** 2 / (distance ** 2 + lamps.radius[index] ** 2)
+            if lamps.soft_falloff[index] and size > 0:
+                value *= distance ** 2 / (distance ** 2 + size ** 2)
             if kind == "spot":
                 value *= spot_falloff(-towards @ lamps.direction[index],
                                       lamps.spot_size[index], lamps.spot_blend[index])

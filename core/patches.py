@@ -409,12 +409,9 @@ def count(along: np.ndarray, across: np.ndarray, longest: np.ndarray, patch_size
     ``longest`` are cut into at ``patch_size``, each times its sides (2 for two-sided): the
     count of :func:`subdivide` before contacts cut more, in floating point, so a count no
     int64 holds is still a number to refuse. The add-on's pre-flight counts with it too."""
-    def cut(length):
-        return pieces(length, patch_size, split_over)
-
     with np.errstate(over="ignore"):                      # too many is inf: refused all the same
-        return float((cut(along) * cut(across) * quad_sides).sum()
-                     + (cut(longest) ** 2 * triangle_sides).sum())
+        return float((pieces(along, patch_size, split_over) * pieces(across, patch_size, split_over)
+                      * quad_sides).sum() + (pieces(longest, patch_size, split_over) ** 2 * triangle_sides).sum())
 
 
 def check_count(count_at, patch_size: float, faces: int, budget: int | None = None) -> None:
